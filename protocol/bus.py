@@ -15,9 +15,13 @@ chunk, ``**`` matches any number of chunks (including none). Keys themselves com
 Zenoh sessions are configured by :class:`ZenohSettings`. Leaving the machine is a
 matter of settings only: ``tls`` (certificates for ``tls/`` endpoints, optional mutual
 TLS) and ``auth`` (user/password authentication) map onto zenoh's
-``transport/link/tls/*`` and ``transport/auth/usrpwd/*`` configuration keys. Left at their
-defaults, sessions listen nowhere unless told, never scout by multicast and therefore
-stay on the endpoints they are given (tests use ``tcp/127.0.0.1:<port>`` only).
+``transport/link/tls/*`` and ``transport/auth/usrpwd/*`` configuration keys. A session
+refuses to open on an endpoint off this machine (any host but loopback) unless the
+endpoint is ``tls/`` or user/password authentication is configured: nobody else may read
+the fleet's traffic or command it by joining the bus. Left at their defaults, sessions
+listen nowhere unless told, never scout by multicast and therefore stay on the endpoints
+they are given (tests use ``tcp/127.0.0.1:<port>`` only). ``tests/integration/
+test_zenoh_security.py`` runs a TLS router and a user/password router and shows who gets in.
 
 Deterministic multi-process runs want causal delivery order (a message published before
 a clock acknowledgement reaches its subscribers before the clock's next release): use a
@@ -27,6 +31,7 @@ to it, and the default priority for every message.
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import logging
 import threading
@@ -194,6 +199,10 @@ class ZenohTlsSettings:
 
     ``root_ca_certificate`` verifies the other side; the ``listen_*`` pair is this side's
     identity when it listens, the ``connect_*`` pair when it connects with mutual TLS.
+    Zenoh's ``enable_mtls`` works on both sides: a listener then demands a client certificate
+    signed by ``root_ca_certificate``, and a connecting side presents its ``connect_*`` pair
+    only then (without it the pair is silently ignored, so giving one without ``enable_mtls``
+    is refused here).
     """
 
     root_ca_certificate: str | None = None
@@ -203,6 +212,12 @@ class ZenohTlsSettings:
     connect_private_key: str | None = None
     enable_mtls: bool = False
     verify_name_on_connect: bool = True
+
+    def __post_init__(self) -> None:
+        presents = self.connect_certificate is not None or self.connect_private_key is not None
+        if presents and not self.enable_mtls:
+            raise BusError("zenoh TLS connect_certificate/connect_private_key are presented only with "
+                           "enable_mtls=True (mutual TLS)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -237,6 +252,37 @@ class ZenohSettings:
     connect_timeout_s: float = 10.0
     tls: ZenohTlsSettings | None = None
     auth: ZenohAuthSettings | None = None
+
+    def __post_init__(self) -> None:
+        for locator in (*self.listen_endpoints, *self.connect_endpoints):
+            if self.auth is None and not is_protected_endpoint(locator):
+                raise BusError(
+                    f"zenoh endpoint {locator!r} leaves this machine unprotected: "
+                    "use a tls/ endpoint or user/password authentication"
+                )
+
+
+PLAIN_PROTOCOLS = frozenset({"tcp", "udp", "ws"})
+"""Zenoh links that carry traffic in clear (``tls``, ``quic`` encrypt; ``unixsock-stream`` is local)."""
+LOOPBACK_HOSTS = frozenset({"localhost", "ip6-localhost"})
+
+
+def is_protected_endpoint(locator: str) -> bool:
+    """False when zenoh locator ``proto/host:port[#...]`` is a clear-text link to another machine.
+
+    Loopback hosts stay on this machine; a host name may resolve anywhere, so it counts as remote.
+    Locators that are not ``proto/address`` are left for zenoh to refuse.
+    """
+    proto, _, address = locator.partition("/")
+    if proto not in PLAIN_PROTOCOLS:
+        return True
+    host = address.split("#", 1)[0].rsplit(":", 1)[0].strip("[]")
+    if host in LOOPBACK_HOSTS:
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name: it may resolve anywhere
 
 
 def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
