@@ -3,7 +3,9 @@
 The group routes between its links as an autopilot does (:mod:`.routing`): what a peer on one
 link sends for a peer on another (the ground station's plan for the companion, the companion's
 reports for the ground station) is forwarded there, and only what is for the autopilot itself
-comes out of :meth:`LinkGroup.receive`.
+comes out of :meth:`LinkGroup.receive` (or :meth:`LinkGroup.receive_tagged`, which says
+which link each message came in on, so that the autopilot answers on that link and keeps its
+telemetry streams per link, as ArduPilot does per telemetry port).
 """
 
 from __future__ import annotations
@@ -29,22 +31,35 @@ class LinkGroup:
         sysid, compid = self.endpoints[0].source_ids
         self.router = Router(sysid=sysid, compid=compid, n_links=len(self.endpoints))
 
+    @property
+    def channels(self) -> int:
+        """How many links the group has (channel ``i`` is ``endpoints[i]``)."""
+        return len(self.endpoints)
+
     def receive(self) -> list[Any]:
         """Messages waiting on any endpoint that the autopilot handles; the rest are forwarded."""
-        out: list[Any] = []
+        return [msg for _channel, msg in self.receive_tagged()]
+
+    def receive_tagged(self) -> list[tuple[int, Any]]:
+        """Like :meth:`receive`, each message with the index of the link it came in on."""
+        out: list[tuple[int, Any]] = []
         for index, ep in enumerate(self.endpoints):
             for msg in ep.receive():
                 decision = self.router.route(msg, index)
                 for other in decision.forward_to:
                     self.endpoints[other].forward(msg)
                 if decision.local:
-                    out.append(msg)
+                    out.append((index, msg))
         return out
 
     def send(self, msg: Any) -> None:
         """Send ``msg`` on every endpoint."""
         for ep in self.endpoints:
             ep.send(msg)
+
+    def send_on(self, channel: int, msg: Any) -> None:
+        """Send ``msg`` on link ``channel`` only (an answer, or that link's telemetry stream)."""
+        self.endpoints[channel].send(msg)
 
     def close(self) -> None:
         """Close every endpoint."""

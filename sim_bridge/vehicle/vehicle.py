@@ -9,6 +9,14 @@ failsafes of :mod:`.failsafes`:
 * propulsion energy below ``AMPE_FS_BATT_RES`` -> RTL (``AMPE_FS_BATT_ENA``);
 * leaving the flight-area box (+ ``AMPE_FS_AREA_MRG``) -> RTL (``AMPE_FS_AREA_ENA``).
 
+On a :class:`~sim_bridge.vehicle.links.LinkGroup` (several telemetry links, as the ground
+station's long-range radio and the companion's local link) the vehicle answers a request on the
+link it came in on and keeps one telemetry schedule per link: ``MAV_CMD_SET_MESSAGE_INTERVAL``
+sets the rate of the link it arrived on, as ArduPilot's per-port stream rates do, so a ground
+station on a slow satellite link can thin its own streams without starving the companion's.
+Spontaneous messages (STATUSTEXT, MISSION_ITEM_REACHED, a change of the current item) go on
+every link.
+
 Two clocks: flight, battery, mission progress and telemetry run on simulated time advanced by
 :meth:`Vehicle.step`; the link timers (mission transfer retries, heartbeat and setpoint
 timeouts) run on ``link_now_s``, the clock the peers on the wire live by (wall time when the
@@ -40,6 +48,7 @@ from sim_bridge.vehicle.flight import (
     Orbit,
     Vec3,
 )
+from sim_bridge.vehicle.links import LinkGroup
 from sim_bridge.vehicle.mission_engine import MissionCallbacks, MissionCommand, MissionEngine
 from sim_bridge.vehicle.mission_server import FLOWN_FRAMES, MissionServer, item_params
 from sim_bridge.vehicle.params import ParamError, ParamStore
@@ -152,7 +161,10 @@ class Vehicle:
         # Home: below the start point at the plane's datum (sea level), so relative altitude
         # is height above the sea and RTL returns over the launch point.
         self.home_ned_m: Vec3 = (config.start_pos_ned_m[0], config.start_pos_ned_m[1], 0.0)
-        self._streams = tm.StreamSchedule()
+        self._group = link if isinstance(link, LinkGroup) else None
+        # One telemetry schedule per link (channel); a lone link is channel 0.
+        self._streams = [tm.StreamSchedule() for _ in range(self._group.channels if self._group else 1)]
+        self._reply_channel: int | None = None  # the link the message being handled came in on
         self._geodetic = tm.GeodeticCache(ltp)
         self._engine = MissionEngine(
             MissionCallbacks(
@@ -224,8 +236,16 @@ class Vehicle:
 
     def poll(self) -> None:
         """Handle every message waiting on the link."""
-        for msg in self._link.receive():
-            self.handle(msg)
+        if self._group is None:
+            for msg in self._link.receive():
+                self.handle(msg)
+            return
+        for channel, msg in self._group.receive_tagged():
+            self._reply_channel = channel
+            try:
+                self.handle(msg)
+            finally:
+                self._reply_channel = None
 
     def step(self, dt_s: float) -> None:
         """Advance the vehicle ``dt_s`` simulated seconds: fly, verify, failsafes, telemetry."""
@@ -246,21 +266,46 @@ class Vehicle:
         """The position the telemetry due now will convert to WGS84, and the cache it will look in
         (``None``: no position message is due). Lets a host convert several vehicles' positions in
         one call before :meth:`send_telemetry`."""
-        if self._streams.any_due(tm.GEODETIC_STREAMS, self._t_s):
+        if any(streams.any_due(tm.GEODETIC_STREAMS, self._t_s) for streams in self._streams):
             return self._geodetic, self._model.state.pos_ned_m
         return None
 
     def send_telemetry(self) -> None:
         """The second half of :meth:`step`: send the streams due at the current simulated time."""
-        due = self._streams.due(self._t_s)
-        if due:
-            view = self._view()
-            for mid in due:
-                for msg in tm.MESSAGES[mid][0](view, self._geodetic):
-                    self._send(msg)
+        if self._group is None:
+            due = self._streams[0].due(self._t_s)
+            if due:
+                now = self._view()
+                for mid in due:
+                    for msg in tm.MESSAGES[mid][0](now, self._geodetic):
+                        self._link.send(msg)
+            return
+        view: tm.TelemetryView | None = None
+        built: dict[int, list[Any]] = {}  # a message due on several links is built once
+        for channel, streams in enumerate(self._streams):
+            for mid in streams.due(self._t_s):
+                msgs = built.get(mid)
+                if msgs is None:
+                    view = view or self._view()
+                    msgs = built[mid] = tm.MESSAGES[mid][0](view, self._geodetic)
+                for msg in msgs:
+                    self._group.send_on(channel, msg)
 
     def _send(self, msg: Any) -> None:
+        """An answer: on the link the request came in on (every link outside a request)."""
+        if self._group is not None and self._reply_channel is not None:
+            self._group.send_on(self._reply_channel, msg)
+        else:
+            self._link.send(msg)
+
+    def _broadcast(self, msg: Any) -> None:
+        """A spontaneous message: on every link."""
         self._link.send(msg)
+
+    @property
+    def _request_streams(self) -> tm.StreamSchedule:
+        """The telemetry schedule of the link the request being handled came in on."""
+        return self._streams[self._reply_channel or 0]
 
     def _view(self) -> tm.TelemetryView:
         s = self._model.state
@@ -345,7 +390,7 @@ class Vehicle:
 
     def _event(self, text: str, severity: int) -> None:
         self.events.append((self._t_s, text))
-        self._send(mavlink.MAVLink_statustext_message(severity, text[:50].encode()))
+        self._broadcast(mavlink.MAVLink_statustext_message(severity, text[:50].encode()))
 
     # -- mission engine callbacks ---------------------------------------------------------------
 
@@ -432,10 +477,10 @@ class Vehicle:
 
     def _on_reached(self, seq: int) -> None:
         self.reached_log.append((seq, self._t_s))
-        self._send(mavlink.MAVLink_mission_item_reached_message(seq))
+        self._broadcast(mavlink.MAVLink_mission_item_reached_message(seq))
 
     def _on_current_changed(self, seq: int) -> None:
-        self._send(tm.build_mission_current(self._view()))
+        self._broadcast(tm.build_mission_current(self._view()))
 
     def _on_complete(self) -> None:
         # Mission done: keep circling the last navigation target (ArduPlane would RTL).
@@ -567,14 +612,14 @@ class Vehicle:
         if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             return (
                 ok
-                if self._streams.set_interval(int(p[0]), p[1], self._t_s)
+                if self._request_streams.set_interval(int(p[0]), p[1], self._t_s)
                 else mavlink.MAV_RESULT_UNSUPPORTED
             )
         if command == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
             mid = int(p[0])
             if mid not in tm.MESSAGES:
                 return mavlink.MAV_RESULT_UNSUPPORTED
-            interval = self._streams.interval_s(mid)
+            interval = self._request_streams.interval_s(mid)
             replies.append(
                 mavlink.MAVLink_message_interval_message(mid, int(interval * 1e6) if interval else -1)
             )

@@ -8,7 +8,8 @@ addresses to the companion (AMPE_WAYPOINT_TIME, AMPE_PLAN_SUMMARY, AMPE_PLAN_CHU
 the companion under the ground station's ids, and never come back to the ground station; the
 companion's AMPE_CUSTODY_REPORT, STATUSTEXT and AMPE_PLAN_SUMMARY arrive at the ground
 station under the companion's ids; what the companion sends the autopilot itself
-(COMMAND_LONG) is answered and not forwarded; with a signed ground link the forwarded
+(COMMAND_LONG) is answered on the companion's link only and not forwarded, and a stream rate
+it sets holds on its link only; with a signed ground link the forwarded
 reports arrive signed and are accepted.
 """
 
@@ -132,11 +133,32 @@ def test_plan_reaches_the_companion_and_reports_reach_the_ground() -> None:
                 int(CustodyEvent.COLLECTED), 10_000_000, 12_500)
             (text,) = of(ground_got, "STATUSTEXT", COMPANION_IDS)
             assert text.text == "companion: plan 7 verified"
-            # The autopilot answered the companion's command (the ACK goes out on every link).
-            collect_until(companion, companion_got, lambda: bool(of(companion_got, "COMMAND_ACK", (1, 1))),
-                          5.0, "the autopilot's COMMAND_ACK at the companion")
-            collect_until(ground, ground_got, lambda: bool(of(ground_got, "COMMAND_ACK", (1, 1))),
-                          5.0, "the autopilot's COMMAND_ACK at the ground")
+            # The autopilot answers the companion's commands on the companion's link only, and a
+            # stream rate is set for the link the request came in on (ATTITUDE at 50 Hz there).
+            companion.send(companion.mav.command_long_encode(1, 1, 511, 0, 30, 20_000, 0, 0, 0, 0, 0))
+            collect_until(companion, companion_got,
+                          lambda: len(of(companion_got, "COMMAND_ACK", (1, 1))) >= 2,
+                          5.0, "the autopilot's two COMMAND_ACKs at the companion")
+            acked = len(companion_got)
+            collect_until(companion, companion_got,
+                          lambda: bool(of(companion_got[acked:], "ATTITUDE", (1, 1))), 5.0,
+                          "an ATTITUDE at the companion after the rate change")
+            t0_ms = of(companion_got[acked:], "ATTITUDE", (1, 1))[0].time_boot_ms
+
+            def attitudes(got: list[Any]) -> list[Any]:
+                return [m for m in of(got, "ATTITUDE", (1, 1)) if m.time_boot_ms > t0_ms + 100]
+
+            def spans_one_s(got: list[Any]) -> bool:
+                stamps = [m.time_boot_ms for m in attitudes(got)]
+                return bool(stamps) and max(stamps) - min(stamps) >= 1000
+
+            collect_until(companion, companion_got, lambda: spans_one_s(companion_got), 10.0,
+                          "one second of ATTITUDE at the companion")
+            collect_until(ground, ground_got, lambda: spans_one_s(ground_got), 10.0,
+                          "one second of ATTITUDE at the ground")
+            assert not of(ground_got, "COMMAND_ACK", (1, 1))  # the companion's answers stay on its link
+            assert len(attitudes(companion_got)) >= 40  # 50 Hz asked for on the companion's link
+            assert len(attitudes(ground_got)) <= 15  # the ground link keeps its default 10 Hz
             assert not of(ground_got, "COMMAND_LONG", COMPANION_IDS)  # for the autopilot: not forwarded
             assert not [m for m in ground_got if m.get_type() in kinds and m.get_srcSystem() == 255]
             assert not [m for m in companion_got if m.get_srcComponent() == 191]  # nothing echoed back
