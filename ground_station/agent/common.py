@@ -70,6 +70,7 @@ class CommonAgent:
             links,
             ltp=scenario.ltp,
             capacities_j={u.id: (u.battery_propulsion_j, u.battery_transceiver_j) for u in scenario.uavs},
+            node_ids=[n.id for n in scenario.nodes],
         )
         self.nodes = NodeReactor(bus)
         self.base = BaseStationReactor(ledger)

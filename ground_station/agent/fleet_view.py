@@ -1,9 +1,10 @@
 """The planner's picture of the world: latest observations -> :class:`~protocol.fleet.FleetState`,
 and the replanning events the current plan is checked against.
 
-Node collection: a node counts as collected (its message held by the UAV) once a UAV has
-been within ``capture_radius_m`` of it, or once its message reached the base (a companion
-collects over the radio, anywhere within R_con, so its UAV need not pass that close).
+Node collection: a node counts as collected (its message held by the UAV) once its UAV's
+companion reports taking custody of the message (``AMPE_CUSTODY_REPORT`` COLLECTED: the
+radio reads a node anywhere within R_con, so the UAV need not pass close to it), once a UAV
+has been within ``capture_radius_m`` of it, or once its message reached the base.
 Delivered message ids, and the UAV that handed each to the base, come from the base's ledger.
 Node positions start at the scenario's fix at t = 0 and follow
 ``Node`` observations (the world's node reports) when they come.
@@ -100,6 +101,15 @@ class FleetView:
                 u.collected.append(node_id)
                 self.new_collections.append((node_id, state.uav_id, state.t_s))
 
+    def observe_collected(self, uav_id: str, node_ids: tuple[str, ...], t_s: float) -> None:
+        """The UAV's companion reported taking custody of these nodes' messages at about ``t_s``."""
+        u = self.uavs[uav_id]
+        for node_id in node_ids:
+            if node_id in self.nodes and node_id not in self.collected_by:
+                self.collected_by[node_id] = uav_id
+                u.collected.append(node_id)
+                self.new_collections.append((node_id, uav_id, t_s))
+
     def observe_node(self, node: NodeState) -> None:
         if node.node_id in self.nodes and node.t_s >= self.nodes[node.node_id].t_s:
             self.nodes[node.node_id] = node
@@ -125,6 +135,14 @@ class FleetView:
     def node_pos_at(self, node_id: str, t_s: float) -> np.ndarray:
         n = self.nodes[node_id]
         return np.asarray(n.pos_ned_m) + np.asarray(n.vel_ned_m_s) * (t_s - n.t_s)
+
+    def vehicle_time_s(self) -> float:
+        """The vehicles' own time of their latest fix (requires :attr:`ready`).
+
+        Plans are timed on this clock, the one the vehicles and their companions fly by: a
+        simulator that cannot keep the real-time factor falls behind the ground station's
+        mission clock, and a plan timed on that clock would put the UAVs behind it at once."""
+        return max(u.state.t_s for u in self.uavs.values() if u.state is not None)
 
     @property
     def ready(self) -> bool:
@@ -174,8 +192,9 @@ class FleetView:
     def events(
         self, plan: Plan, t_s: float, thresholds: ReplanThresholds, in_force: Mapping[str, bool]
     ) -> list[PlanEvent]:
-        """Why ``plan`` is stale at ``t_s`` (empty: it still holds). ``in_force[uav]`` says whether
-        the UAV flies this plan already (only then can it be behind it)."""
+        """Why ``plan`` is stale at vehicle time ``t_s`` (empty: it still holds). ``in_force[uav]``
+        says whether the UAV flies this plan already (only then can it be behind it); a UAV's
+        position and battery are compared with the plan at the time of its own fix."""
         out: list[PlanEvent] = []
         for up in plan.uavs:
             u = self.uavs.get(up.uav_id)
@@ -193,9 +212,10 @@ class FleetView:
                     if moved_m > thresholds.node_moved_m:
                         text = f"node {token.target_id} moved {moved_m:.0f} m from where {up.uav_id} meets it"
                         out.append(PlanEvent(kind=EventKind.NODE_MOVED, text=text))
-            if not in_force.get(up.uav_id, False) or t_s > up.finish_s:
+            fix_t_s = u.state.t_s
+            if not in_force.get(up.uav_id, False) or fix_t_s > up.finish_s:
                 continue
-            planned, speed_m_s, predicted_j = _planned_at(up, t_s)
+            planned, speed_m_s, predicted_j = _planned_at(up, fix_t_s)
             off_m = float(np.linalg.norm(np.asarray(u.state.pos_ned_m[:2]) - planned[:2]))
             if speed_m_s > 1.0 and off_m / speed_m_s > thresholds.behind_s:
                 text = f"{up.uav_id} is {off_m / speed_m_s:.0f} s off its planned position"

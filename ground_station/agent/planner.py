@@ -13,8 +13,10 @@ worker thread with a wall-time budget, and its plan is collected ``latency_ticks
 Work is due on the replan period and on events (:class:`ReplanThresholds`): a node moved
 away from where the plan meets it, a UAV behind its plan, a battery below the plan's
 prediction, a node collected. A plan made after a moved node or a low battery always replaces
-the current one; any other replaces it only when it finishes ``improvement_s`` earlier than
-the current plan now can, or changes who flies or what is out of reach.
+the current one; any other replaces it only when it changes who flies or what is out of reach,
+or finishes earlier than the current plan now can by ``improvement_s`` when each UAV keeps its
+nodes, and by ``reassign_gain_s`` when a node changes UAV (:func:`worth_adopting`: a UAV a
+little behind its plan does not hand its nodes back and forth).
 """
 
 from __future__ import annotations
@@ -83,7 +85,9 @@ class PlannerSettings:
     """How the reactor plans: method, replan period and per-deliberation wall budget.
 
     ``latency_ticks`` is when the result is collected; ``min_event_gap_s`` keeps events
-    from replanning faster than a plan can reach the UAVs.
+    from replanning faster than a plan can reach the UAVs; ``improvement_s`` and
+    ``reassign_gain_s`` are the gains a plan must bring to replace the current one
+    (:func:`worth_adopting`).
     """
 
     method: str
@@ -92,6 +96,7 @@ class PlannerSettings:
     latency_ticks: int
     thresholds: ReplanThresholds = field(default_factory=ReplanThresholds)
     improvement_s: float = 5.0
+    reassign_gain_s: float = 20.0
     min_event_gap_s: float = 5.0
 
 
@@ -119,7 +124,8 @@ class ReplanRecord:
 class _Snapshot:
     problem: PlanningProblem
     reason: str
-    started_s: float
+    started_s: float  # the agent's mission time of the snapshot
+    plan_t0_s: float  # the vehicles' time the plan starts at (behind started_s if they lag)
     event: bool
     delay_s: float
 
@@ -185,6 +191,9 @@ class PlannerReactor(Reactor):
                 mission_seq=int(_f(p["mission_seq"])),
                 mission_state=int(_f(p["mission_state"])),
             )
+            collected = p.get("collected_nodes", ())
+            if isinstance(collected, tuple) and collected:
+                self.fleet.observe_collected(state.uav_id, tuple(str(c) for c in collected), state.t_s)
         elif token.timeline.startswith("mission."):
             if token.params.get("result") == "success":
                 self._in_force[token.timeline.removeprefix("mission.")] = int(_f(token.params["plan_id"]))
@@ -221,7 +230,9 @@ class PlannerReactor(Reactor):
         self._stale = []
         if self.current is not None:
             in_force = {u: self._in_force.get(u) == self.current.plan_id for u in self.fleet.uavs}
-            self._stale = self.fleet.events(self.current, self._now_s, self._settings.thresholds, in_force)
+            self._stale = self.fleet.events(
+                self.current, self.fleet.vehicle_time_s(), self._settings.thresholds, in_force
+            )
         if self.current is None:
             return True
         if (
@@ -231,8 +242,8 @@ class PlannerReactor(Reactor):
         return self._now_s >= self._last_start_s + self._settings.replan_period_s
 
     def snapshot(self, tick: int) -> _Snapshot:
-        t_s = self.time_of(tick)
-        self._last_start_s = t_s
+        started_s = self._last_start_s = self.time_of(tick)
+        t_s = self.fleet.vehicle_time_s()  # the plan starts at the vehicles' time of the snapshot
         events = self._collections + self._stale
         event = any(e.kind in _FORCING for e in events) and self.current is not None
         texts = "; ".join(e.text for e in events)
@@ -247,7 +258,9 @@ class PlannerReactor(Reactor):
                 u.uav_id: tuple(v for v in u.visits if v not in done) for u in self.current.uavs
             }
         delay_s = max((e.delay_s for e in events), default=0.0)
-        return _Snapshot(problem=problem, reason=reason, started_s=t_s, event=event, delay_s=delay_s)
+        return _Snapshot(
+            problem=problem, reason=reason, started_s=started_s, plan_t0_s=t_s, event=event, delay_s=delay_s
+        )
 
     def deliberate(self, tick: int, snapshot: Any) -> _Outcome:
         """Plan; when the planner proves the mission infeasible because of one UAV (its battery)
@@ -310,7 +323,7 @@ class PlannerReactor(Reactor):
         plan = outcome.plan
         if plan is not None and self._adopt(plan, snap, outcome.abandoned):
             plan_id = len(self.plans) + 1
-            plan = dataclasses.replace(plan, plan_id=plan_id, created_s=snap.started_s)
+            plan = dataclasses.replace(plan, plan_id=plan_id, created_s=snap.plan_t0_s)
             self.current = plan
             self.abandoned = outcome.abandoned
             self.plans.append(plan)
@@ -352,15 +365,48 @@ class PlannerReactor(Reactor):
         )
 
     def _adopt(self, plan: Plan, snap: _Snapshot, abandoned: tuple[str, ...]) -> bool:
-        """Forced by an event or a change of who flies and what is left out, or the new plan
-        finishes ``improvement_s`` before the current one now can (its planned finish plus how
-        far the UAVs have fallen behind it)."""
+        """Forced by an event or a change of who flies and what is left out, or worth it
+        (:func:`worth_adopting`)."""
         current = self.current
         if current is None or snap.event:
             return True
         if {u.uav_id for u in plan.uavs} != {u.uav_id for u in current.uavs} or abandoned != self.abandoned:
             return True
-        return _finish_s(plan) < _finish_s(current) + snap.delay_s - self._settings.improvement_s
+        return worth_adopting(
+            current,
+            plan,
+            delay_s=snap.delay_s,
+            collected=frozenset(self.fleet.collected_by),
+            improvement_s=self._settings.improvement_s,
+            reassign_gain_s=self._settings.reassign_gain_s,
+        )
+
+
+def worth_adopting(
+    current: Plan,
+    new: Plan,
+    *,
+    delay_s: float,
+    collected: frozenset[str],
+    improvement_s: float,
+    reassign_gain_s: float,
+) -> bool:
+    """Whether ``new`` finishes enough earlier than ``current`` now can (its planned finish plus
+    ``delay_s``, how far the UAVs have fallen behind it) to replace it.
+
+    Enough is ``improvement_s`` when every UAV keeps the nodes it has still to visit (a new
+    order or timing), and ``reassign_gain_s`` when a node moves to another UAV: a handed-over
+    node throws away the approach already flown, and the gain is judged from a delay that
+    a corner cut or a gust makes noisy, so a small gain would swap nodes back and forth.
+    """
+    gain_s = _finish_s(current) + delay_s - _finish_s(new)
+    reassigned = _assignment(new, collected) != _assignment(current, collected)
+    return gain_s > (reassign_gain_s if reassigned else improvement_s)
+
+
+def _assignment(plan: Plan, collected: frozenset[str]) -> dict[str, frozenset[str]]:
+    """Per UAV the nodes the plan has it visit that are not collected yet."""
+    return {u.uav_id: frozenset(u.visits) - collected for u in plan.uavs}
 
 
 def _finish_s(plan: Plan) -> float:

@@ -16,7 +16,11 @@ Messages read (units are converted here, nowhere else in the agent):
   heartbeat, routed through the vehicle, carries no flight mode), ``MISSION_CURRENT`` (seq,
   total, mission state), ``MISSION_ITEM_REACHED`` (every seq reached since the last post);
 * ``AMPE_PLAN_SUMMARY`` from the companion (component 191): the plan it verified against
-  its autopilot's mission and flies (kept in :attr:`UavTelemetry.companion_plans`).
+  its autopilot's mission and flies (kept in :attr:`UavTelemetry.companion_plans`);
+* ``AMPE_CUSTODY_REPORT`` event ``COLLECTED`` from the companion: the UAV took custody of a
+  data message (read over the radio anywhere within R_con of the node, so the UAV need not
+  pass close to it); the message's wire id is mapped to its node, and the nodes newly
+  collected go out in the ``State`` token's ``collected_nodes``.
 """
 
 from __future__ import annotations
@@ -27,8 +31,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from ground_station.agent.base_radio import message_name
 from ground_station.agent.link import UavLink
 from protocol.frames import LocalTangentPlane, from_alt_mm, from_lat_e7, from_lon_e7
+from protocol.mavlink.messages import CustodyEvent, data_message_id
 from protocol.mavlink.modes import mode_name
 from protocol.trex import Interval, Reactor, Token
 
@@ -69,6 +75,8 @@ class UavTelemetry:
     messages: int = 0
     have_global: bool = False
     companion_plans: list[tuple[float, int]] = field(default_factory=list)  # (vehicle time, plan id)
+    node_of_wire_id: Mapping[int, str] = field(default_factory=dict)  # data message wire id -> node id
+    collected: list[str] = field(default_factory=list)  # nodes whose data the companion reported taking
 
     def __post_init__(self) -> None:
         self.battery_propulsion_j = self.capacity_propulsion_j
@@ -105,6 +113,11 @@ class UavTelemetry:
             if not any(plan_id == msg.plan_id for _t, plan_id in self.companion_plans):
                 self.companion_plans.append((self.t_s, int(msg.plan_id)))
                 _log.info("%s: companion accepted plan %d", self.uav_id, msg.plan_id)
+        elif kind == "AMPE_CUSTODY_REPORT" and msg.event == CustodyEvent.COLLECTED:
+            node_id = self.node_of_wire_id.get(int(msg.message_id))
+            if node_id is not None and node_id not in self.collected:
+                self.collected.append(node_id)
+                _log.info("%s: companion collected %s", self.uav_id, node_id)
         elif kind == "MISSION_CURRENT":
             self.mission_seq = int(msg.seq)
             self.mission_total = int(getattr(msg, "total", 0))
@@ -125,7 +138,8 @@ class TrackPoint:
 
 
 class TelemetryReactor(Reactor):
-    """See the module docstring. ``links`` maps UAV ids to their links; ``history`` keeps tracks."""
+    """See the module docstring. ``links`` maps UAV ids to their links; ``history`` keeps tracks;
+    ``node_ids`` names the scenario's nodes, whose custody reports are read."""
 
     def __init__(
         self,
@@ -135,14 +149,19 @@ class TelemetryReactor(Reactor):
         capacities_j: Mapping[str, tuple[float, float]],
         name: str = "telemetry",
         heartbeat: bool = True,
+        node_ids: Sequence[str] = (),
     ) -> None:
         super().__init__(name, internal_timelines=[state_timeline(u) for u in links])
         self._links = dict(links)
         self._ltp = ltp
         self._heartbeat = heartbeat
+        wire_ids = {data_message_id(message_name(n)): n for n in node_ids}
         self.uavs = {
             u: UavTelemetry(
-                uav_id=u, capacity_propulsion_j=capacities_j[u][0], capacity_transceiver_j=capacities_j[u][1]
+                uav_id=u,
+                capacity_propulsion_j=capacities_j[u][0],
+                capacity_transceiver_j=capacities_j[u][1],
+                node_of_wire_id=wire_ids,
             )
             for u in links
         }
@@ -159,6 +178,7 @@ class TelemetryReactor(Reactor):
                 continue
             state = self.uavs[uav_id]
             reached_before = len(state.reached)
+            collected_before = len(state.collected)
             for msg in messages:
                 state.apply(msg, self._ltp)
                 if msg.get_type() == "GLOBAL_POSITION_INT" and state.pos_ned_m is not None:
@@ -172,14 +192,26 @@ class TelemetryReactor(Reactor):
                     )
             if state.pos_ned_m is not None:
                 self.post_observation(
-                    state_token(state, state.pos_ned_m, t_s, state.reached[reached_before:])
+                    state_token(
+                        state,
+                        state.pos_ned_m,
+                        t_s,
+                        state.reached[reached_before:],
+                        collected=state.collected[collected_before:],
+                    )
                 )
 
 
 def state_token(
-    state: UavTelemetry, pos_ned_m: tuple[float, float, float], t_s: float, reached: Sequence[int]
+    state: UavTelemetry,
+    pos_ned_m: tuple[float, float, float],
+    t_s: float,
+    reached: Sequence[int],
+    *,
+    collected: Sequence[str] = (),
 ) -> Token:
-    """The ``State`` observation of one UAV at tick time ``t_s`` (``pos_ned_m``: its latest fix)."""
+    """The ``State`` observation of one UAV at tick time ``t_s`` (``pos_ned_m``: its latest fix;
+    ``collected``: nodes whose data the companion reported taking since the last one)."""
     return Token(
         timeline=state_timeline(state.uav_id),
         predicate=STATE_PREDICATE,
@@ -197,5 +229,6 @@ def state_token(
             "mission_total": state.mission_total,
             "mission_state": state.mission_state,
             "reached_seqs": tuple(float(s) for s in reached),
+            "collected_nodes": tuple(collected),
         },
     )

@@ -83,6 +83,7 @@ class _Job:
     started_s: float
     mode: str
     visits: tuple[str, ...]
+    vehicle_t_s: float = math.nan  # the vehicle's time at started_s (plans are timed on it)
     retire: bool = False  # the plan leaves this UAV out: send it home
     method: str = "unknown"  # the planner that made the plan (for AMPE_PLAN_SUMMARY)
 
@@ -120,6 +121,7 @@ class UplinkReactor(Reactor):
         self._ltp = ltp
         self._pos_ned_m: tuple[float, float, float] | None = None
         self._vel_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._vehicle_t_s: float | None = None  # the vehicle's time of its latest fix (plans run on it)
         self._flying: tuple[str, ...] | None = None  # visits of the plan the vehicle flies
         self._collected: tuple[str, ...] = ()
         self._acceptance_radius_m = acceptance_radius_m
@@ -153,6 +155,9 @@ class UplinkReactor(Reactor):
             vel = token.params.get("vel_ned_m_s")
             if isinstance(vel, tuple) and len(vel) == 3:
                 self._vel_ned_m_s = (float(vel[0]), float(vel[1]), float(vel[2]))
+            t_fix = token.params.get("t_s")
+            if isinstance(t_fix, int | float) and math.isfinite(t_fix):
+                self._vehicle_t_s = float(t_fix)
 
     def has_work(self) -> bool:
         return self._pending is not None
@@ -194,7 +199,7 @@ class UplinkReactor(Reactor):
                 p + v * self._lead_s for p, v in zip(self._pos_ned_m, self._vel_ned_m_s, strict=True)
             )
         ahead = _still_ahead(
-            timed_waypoints(uav_plan), lands_ned_m, self.time_of(tick), self._lead_s, targets
+            timed_waypoints(uav_plan), lands_ned_m, self._vehicle_now_s(tick), self._lead_s, targets
         )
         # Item 0 (home) is where the UAV will be when the mission lands: the simulated autopilot
         # starts a new mission at item 0 and takes it as the origin of the first leg, so a
@@ -210,10 +215,17 @@ class UplinkReactor(Reactor):
             plan_id=plan.plan_id,
             conversion=conversion,
             started_s=self.time_of(tick),
+            vehicle_t_s=self._vehicle_now_s(tick),
             mode=self._mode,
             visits=uav_plan.visits,
             method=plan.method,
         )
+
+    def _vehicle_now_s(self, tick: int) -> float:
+        """The vehicle's time now, the clock its plan is timed on: its latest fix (the agent's
+        tick time before any came). A simulator that falls behind the agent's clock keeps its
+        plan's waypoints ahead of it."""
+        return self.time_of(tick) if self._vehicle_t_s is None else self._vehicle_t_s
 
     def deliberate(self, tick: int, snapshot: Any) -> UplinkRecord | None:
         job: _Job | None = snapshot
@@ -263,7 +275,7 @@ class UplinkReactor(Reactor):
         detail = report.detail
         if report.ok and job.conversion.waypoint_times:
             self._send_timing(job.plan_id, job.conversion, job.method)
-            start_seq = _start_seq(job.conversion, self._now_s())
+            start_seq = _start_seq(job.conversion, job.vehicle_t_s + self._now_s() - job.started_s)
             current = self.client.set_current(start_seq)
             if not current.ok:
                 detail += f" set_current({start_seq}): {current.result}"

@@ -1,0 +1,219 @@
+"""What keeps a whole mission on its plan: the ground station learns a node is collected from the
+companion's custody report (real MAVLink bytes over UDP), judges a UAV's lag on the vehicles' own
+clock, and does not hand a node to the other UAV for a small gain."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from ground_station.agent.fleet_view import EventKind, FleetView, ReplanThresholds
+from ground_station.agent.link import TlogWriter, UavLink
+from ground_station.agent.planner import worth_adopting
+from ground_station.agent.telemetry import TelemetryReactor, state_timeline
+from ground_station.planning.fast import FastPlanner
+from ground_station.planning.problem import problem_from_scenario, with_fleet_state
+from protocol.clock import ManualClock
+from protocol.fleet import UavState
+from protocol.frames import to_alt_mm, to_lat_e7, to_lon_e7
+from protocol.mavlink import MavEndpoint, open_udp_endpoint
+from protocol.mavlink.messages import CustodyEvent, custody_report_message
+from protocol.plan import Plan, UavPlan
+from protocol.scenario import Scenario, load_scenario
+from protocol.trex import Agent, Reactor, Token
+
+REPO = Path(__file__).resolve().parents[2]
+SCENARIO = REPO / "scenarios" / "thesis_static.toml"
+
+
+@pytest.fixture(scope="module")
+def scenario() -> Scenario:
+    return load_scenario(SCENARIO)
+
+
+class Recorder(Reactor):
+    def __init__(self, timelines: list[str]) -> None:
+        super().__init__("recorder", external_timelines=timelines)
+        self.seen: list[Token] = []
+
+    def handle_observation(self, token: Token) -> None:
+        self.seen.append(token)
+
+
+@pytest.fixture
+def companion_and_link(tmp_path: Path) -> Iterator[tuple[MavEndpoint, UavLink]]:
+    """A 'vehicle' endpoint speaking as the UAV's companion (component 191) and the ground
+    station's link to it, on loopback."""
+    vehicle = open_udp_endpoint(listen=("127.0.0.1", 0), system_id=2, component_id=191)
+    gcs = open_udp_endpoint(connect=vehicle.local_address, system_id=255, component_id=190)
+    link = UavLink("uav2", gcs, target_system=2, tlog=TlogWriter(tmp_path / "uav2.tlog"))
+    try:
+        yield vehicle, link
+    finally:
+        link.close()
+        vehicle.close()
+
+
+def test_custody_report_collects_a_node_the_uav_passed_outside_the_capture_radius(
+    scenario: Scenario, companion_and_link: tuple[MavEndpoint, UavLink]
+) -> None:
+    """The companion read n4 over the radio while its UAV passed 120 m away (outside the 50 m
+    capture radius): its AMPE_CUSTODY_REPORT COLLECTED makes the telemetry's State token carry
+    n4, and the fleet view counts n4 collected by uav2, held in its buffer, not to be planned."""
+    vehicle, link = companion_and_link
+    caps = {u.id: (u.battery_propulsion_j, u.battery_transceiver_j) for u in scenario.uavs}
+    telemetry = TelemetryReactor(
+        {"uav2": link},
+        ltp=scenario.ltp,
+        capacities_j={"uav2": caps["uav2"]},
+        node_ids=["n1", "n2", "n3", "n4"],
+    )
+    recorder = Recorder([state_timeline("uav2")])
+    agent = Agent("gs", ManualClock(), period_s=1.0, reactors=[telemetry, recorder], deliberation_wait_s=None)
+    agent.step()  # the heartbeat opens the vehicle's return path
+    assert vehicle.recv_match("HEARTBEAT", 5.0) is not None
+    n4 = scenario.node("n4").pos_ned_at(0.0)
+    pos_ned_m = (n4[0] + 120.0, n4[1], -100.0)
+    lat, lon, alt = scenario.ltp.ned_to_geodetic(pos_ned_m)
+    dialect = vehicle.dialect
+    for msg in (
+        vehicle.mav.global_position_int_encode(
+            75_000, to_lat_e7(lat), to_lon_e7(lon), to_alt_mm(alt), 100_000, 1900, 0, 0, 0
+        ),
+        custody_report_message(
+            dialect,
+            message_id="msg-n4",
+            node_index=3,
+            holder_system_id=2,
+            event=CustodyEvent.COLLECTED,
+            bits=10e6,
+            time_s=75.0,
+        ),
+        custody_report_message(  # a hand-over is not a collection
+            dialect,
+            message_id="msg-n2",
+            node_index=1,
+            holder_system_id=2,
+            event=CustodyEvent.HANDED_OVER,
+            bits=10e6,
+            time_s=75.0,
+        ),
+    ):
+        vehicle.send(msg)
+    assert link.wait_received(3, 5.0), "the ground station did not receive the three messages"
+    agent.step()
+    assert len(recorder.seen) == 1
+    token = recorder.seen[0]
+    assert token.params["collected_nodes"] == ("n4",)
+
+    fleet = FleetView(scenario, capture_radius_m=50.0)
+    for uav in scenario.uavs:
+        fleet.observe_uav(
+            _fix(uav.id, 75.0, pos_ned_m, (19.0, 0.0, 0.0), 390.0e3),
+            mode="GUIDED",
+            mission_seq=1,
+            mission_state=3,
+        )
+    assert "n4" not in fleet.collected_by  # 120 m is outside the capture radius
+    fleet.observe_collected("uav2", ("n4",), 75.0)
+    assert fleet.collected_by == {"n4": "uav2"}
+    assert fleet.take_collections() == [("n4", "uav2", 75.0)]
+    state = fleet.fleet_state(75.0)
+    assert next(u for u in state.uavs if u.uav_id == "uav2").held_message_ids == ("msg-n4",)
+    problem = with_fleet_state(problem_from_scenario(scenario), state)
+    assert sorted(n.node_id for n in problem.nodes) == ["n1", "n2", "n3"]
+
+
+def _fix(
+    uav_id: str,
+    t_s: float,
+    pos: tuple[float, float, float],
+    vel: tuple[float, float, float],
+    battery_j: float,
+) -> UavState:
+    return UavState(
+        uav_id=uav_id,
+        t_s=t_s,
+        pos_ned_m=pos,
+        vel_ned_m_s=vel,
+        battery_propulsion_j=battery_j,
+        battery_transceiver_j=20.0e3,
+        buffer_used_bits=0.0,
+    )
+
+
+def _plan_for(scenario: Scenario) -> Plan:
+    return FastPlanner().plan(problem_from_scenario(scenario), time_limit_s=0.5)
+
+
+def test_lag_is_judged_at_the_vehicles_fix_time(scenario: Scenario) -> None:
+    """The vehicles' clock is what plans are timed on (a simulator behind the agent's clock does not
+    make its UAVs late): each UAV exactly where its plan puts it at the time of its own fix gives no
+    BEHIND event; the same positions stamped 40 s later are 40 s of lag, and one."""
+    plan = _plan_for(scenario)
+    fleet = FleetView(scenario, capture_radius_m=50.0)
+    t_fix_s = 60.0
+    for up in plan.uavs:
+        k = next(i for i, s in enumerate(up.path) if s.t_s >= t_fix_s)
+        sample = up.path[k]
+        fleet.observe_uav(
+            _fix(up.uav_id, sample.t_s, sample.pos_ned_m, sample.vel_ned_m_s, up.battery_propulsion_j[k]),
+            mode="GUIDED",
+            mission_seq=1,
+            mission_state=3,
+        )
+    in_force = dict.fromkeys(fleet.uavs, True)
+    thresholds = ReplanThresholds()
+    assert math.isclose(fleet.vehicle_time_s(), t_fix_s)
+    assert fleet.events(plan, fleet.vehicle_time_s(), thresholds, in_force) == []
+    for up in plan.uavs:  # the same positions 40 s later on the vehicles' clock: 40 s behind
+        u = fleet.uavs[up.uav_id].state
+        assert u is not None
+        fleet.observe_uav(
+            _fix(up.uav_id, u.t_s + 40.0, u.pos_ned_m, u.vel_ned_m_s, u.battery_propulsion_j),
+            mode="GUIDED",
+            mission_seq=1,
+            mission_state=3,
+        )
+    events = fleet.events(plan, fleet.vehicle_time_s(), thresholds, in_force)
+    assert {e.kind for e in events} == {EventKind.BEHIND}
+    assert all(e.delay_s > thresholds.behind_s for e in events)
+
+
+def _two_uav_plan(visits: dict[str, tuple[str, ...]], finish_s: float) -> Plan:
+    uavs = tuple(
+        UavPlan(
+            uav_id=uav_id,
+            tokens=(),
+            path=(),
+            visits=nodes,
+            finish_s=finish_s,
+            battery_propulsion_j=(),
+            battery_transceiver_j=(),
+            buffer_bits=(),
+        )
+        for uav_id, nodes in visits.items()
+    )
+    return Plan(plan_id=0, method="fast", created_s=0.0, uavs=uavs, custody=(), makespan_s=finish_s)
+
+
+def test_a_node_changes_uav_only_for_a_real_gain() -> None:
+    """uav2 is 12 s behind a plan that finishes at 219 s. A replan that hands n4 to uav1 and finishes
+    at 220 s (11 s earlier than the current plan now can) is not adopted; the same hand-over at
+    205 s (26 s earlier) is; a new order of each UAV's own nodes needs only 5 s; nodes already
+    collected do not count as reassigned."""
+    current = _two_uav_plan({"uav1": ("n1", "n3"), "uav2": ("n4", "n2")}, 219.0)
+    handover = {"uav1": ("n1", "n3", "n4"), "uav2": ("n2",)}
+    policy = {"delay_s": 12.0, "improvement_s": 5.0, "reassign_gain_s": 20.0}
+    none: frozenset[str] = frozenset()
+    assert not worth_adopting(current, _two_uav_plan(handover, 220.0), collected=none, **policy)
+    assert worth_adopting(current, _two_uav_plan(handover, 205.0), collected=none, **policy)
+    reorder = {"uav1": ("n3", "n1"), "uav2": ("n2", "n4")}
+    assert worth_adopting(current, _two_uav_plan(reorder, 220.0), collected=none, **policy)
+    assert not worth_adopting(current, _two_uav_plan(reorder, 228.0), collected=none, **policy)
+    # n1 collected by uav1: a plan without it keeps the assignment of what is left
+    left = {"uav1": ("n3",), "uav2": ("n4", "n2")}
+    assert worth_adopting(current, _two_uav_plan(left, 220.0), collected=frozenset({"n1"}), **policy)
