@@ -5,7 +5,7 @@ clock, and does not hand a node to the other UAV for a small gain."""
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 import pytest
@@ -183,7 +183,7 @@ def test_lag_is_judged_at_the_vehicles_fix_time(scenario: Scenario) -> None:
     assert all(e.delay_s > thresholds.behind_s for e in events)
 
 
-def _two_uav_plan(visits: dict[str, tuple[str, ...]], finish_s: float) -> Plan:
+def _two_uav_plan(visits: Mapping[str, tuple[str, ...]], finish_s: float) -> Plan:
     uavs = tuple(
         UavPlan(
             uav_id=uav_id,
