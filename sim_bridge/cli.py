@@ -264,8 +264,15 @@ def run(args: argparse.Namespace) -> int:
     print(json.dumps({"event": "ready", "vehicles": announce}), flush=True)
     duration_s = args.duration_s if args.duration_s is not None else scenario.scenario.duration_s
     host.run_until(duration_s, stop)
+    # Each node's custody at the end, for the run's accounting of every data message.
+    node_custody = {
+        station.node_id: {"message_id": station.message_id, "holding": station.holding,
+                          "handed_over_to": station.stats.handed_over_to}
+        for world in hooks for station in world.stations.values()
+    }
     print(
-        json.dumps({"event": "stopped", "t_s": round(host.t_s, 6), "clock": host.stopped_by_clock}),
+        json.dumps({"event": "stopped", "t_s": round(host.t_s, 6), "clock": host.stopped_by_clock,
+                    "node_custody": node_custody}),
         flush=True,
     )
     for world in hooks:
