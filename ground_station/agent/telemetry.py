@@ -16,7 +16,8 @@ Messages read (units are converted here, nowhere else in the agent):
   heartbeat, routed through the vehicle, carries no flight mode), ``MISSION_CURRENT`` (seq,
   total, mission state), ``MISSION_ITEM_REACHED`` (every seq reached since the last post);
 * ``AMPE_PLAN_SUMMARY`` from the companion (component 191): the plan it verified against
-  its autopilot's mission and flies (kept in :attr:`UavTelemetry.companion_plans`);
+  its autopilot's mission and flies (kept in :attr:`UavTelemetry.companion_plans`; the latest
+  goes out in the ``State`` token's ``companion_plan_id``, -1 before any);
 * ``AMPE_CUSTODY_REPORT`` event ``COLLECTED`` from the companion: the UAV took custody of a
   data message (read over the radio anywhere within R_con of the node, so the UAV need not
   pass close to it); the message's wire id is mapped to its node, and the nodes newly
@@ -230,5 +231,6 @@ def state_token(
             "mission_state": state.mission_state,
             "reached_seqs": tuple(float(s) for s in reached),
             "collected_nodes": tuple(collected),
+            "companion_plan_id": state.companion_plans[-1][1] if state.companion_plans else -1,
         },
     )

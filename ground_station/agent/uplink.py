@@ -14,7 +14,12 @@ vehicle at the first waypoint still ahead in time (MISSION_SET_CURRENT), sends t
 timing to the UAV's companion (AMPE_WAYPOINT_TIME per timed item, then AMPE_PLAN_SUMMARY,
 to component 191 through the same link: the companion downloads the mission from its
 autopilot, checks it against the summary and flies it timed, in GUIDED), and switches the
-vehicle to AUTO if it is not. A transfer that fails leaves the vehicle on its previous mission (the
+vehicle to AUTO if it is in neither. A vehicle in GUIDED is the companion's: it takes the new
+mission itself once verified, flying the old one until then, so the ground station leaves the
+mode alone (handing it to AUTO would have the autopilot fly the mission untimed until the
+companion takes it back, and a late AUTO would leave it there); only if the companion has not
+confirmed the plan within ``COMPANION_TAKEOVER_S`` does the vehicle get AUTO. A transfer
+that fails leaves the vehicle on its previous mission (the
 mission protocol commits only a complete transfer) and nothing else is sent; the plan is
 tried again at the next tick, up to ``max_attempts``. The outcome of every attempt is
 posted as a ``Mission`` observation.
@@ -51,7 +56,8 @@ MISSION_PREDICATE = "Mission"
 _CMD_DO_SET_MODE = 176  # MAV_CMD_DO_SET_MODE
 _CMD_RETURN_TO_LAUNCH = 20  # MAV_CMD_NAV_RETURN_TO_LAUNCH
 _RESULT_ACCEPTED = 0  # MAV_RESULT_ACCEPTED
-_AUTO_FROM = frozenset({"LOITER", "MANUAL", "GUIDED", "?"})  # modes the uplink switches to AUTO from
+_AUTO_FROM = frozenset({"LOITER", "MANUAL", "?"})  # modes the uplink switches to AUTO from
+COMPANION_TAKEOVER_S = 10.0  # mission s the companion has to confirm a plan sent in GUIDED
 _CORNER_SKIP_M = 100.0  # a path corner this close to where the mission lands is already behind
 COMPANION_COMPONENT_ID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: the UAV's companion daemon
 
@@ -74,6 +80,7 @@ class UplinkRecord:
     retransmissions: int
     detail: str
     visits: tuple[str, ...] = ()
+    companion_takeover: bool = False  # uploaded in GUIDED: the companion is to take it over
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -85,6 +92,7 @@ class _Job:
     visits: tuple[str, ...]
     vehicle_t_s: float = math.nan  # the vehicle's time at started_s (plans are timed on it)
     retire: bool = False  # the plan leaves this UAV out: send it home
+    hand_back: bool = False  # the companion did not take the plan over: AUTO
     method: str = "unknown"  # the planner that made the plan (for AMPE_PLAN_SUMMARY)
 
 
@@ -137,6 +145,8 @@ class UplinkReactor(Reactor):
         )
         self._pending: Plan | None = None
         self._attempts = 0
+        self._companion_plan_id = -1  # the latest plan the companion confirmed
+        self._takeover: tuple[int, float] | None = None  # (plan id, mission time) it must by
         self._mode = "?"
         self.records: list[UplinkRecord] = []
         self.missions: dict[int, tuple[MissionItem, ...]] = {}  # plan id -> items confirmed on the vehicle
@@ -158,12 +168,29 @@ class UplinkReactor(Reactor):
             t_fix = token.params.get("t_s")
             if isinstance(t_fix, int | float) and math.isfinite(t_fix):
                 self._vehicle_t_s = float(t_fix)
+            confirmed = token.params.get("companion_plan_id", -1)
+            if isinstance(confirmed, int | float):
+                self._companion_plan_id = int(confirmed)
+            if self._takeover is not None and self._companion_plan_id == self._takeover[0]:
+                self._takeover = None
 
     def has_work(self) -> bool:
-        return self._pending is not None
+        return self._pending is not None or (
+            self._takeover is not None and self._now_s() >= self._takeover[1]
+        )
 
     def snapshot(self, tick: int) -> _Job | None:
         plan = self._pending
+        if plan is None and self._takeover is not None:
+            plan_id, self._takeover = self._takeover[0], None
+            return _Job(
+                plan_id=plan_id,
+                conversion=None,
+                started_s=self.time_of(tick),
+                mode=self._mode,
+                visits=self._flying or (),
+                hand_back=True,
+            )
         if plan is None:
             return None
         self._attempts += 1
@@ -249,6 +276,26 @@ class UplinkReactor(Reactor):
                 detail=f"left out of plan {job.plan_id}: return to launch",
                 visits=(),
             )
+        if job.hand_back:
+            if job.mode != "GUIDED":
+                return None  # out of GUIDED already: the companion handed the vehicle back itself
+            sent = self._set_auto()
+            return UplinkRecord(
+                uav_id=self.uav_id,
+                plan_id=job.plan_id,
+                started_s=job.started_s,
+                finished_s=self._now_s(),
+                result=str(MissionResult.SUCCESS if sent else MissionResult.TIMEOUT),
+                operation="hand_back",
+                items=self._held_items(),
+                mission_crc32=0,
+                start_seq=None,
+                mode_set=sent,
+                frames_sent=0,
+                retransmissions=0,
+                detail=f"companion silent on plan {job.plan_id} for {COMPANION_TAKEOVER_S:.0f} s: AUTO",
+                visits=job.visits,
+            )
         if job.conversion is None:
             return UplinkRecord(
                 uav_id=self.uav_id,
@@ -279,7 +326,7 @@ class UplinkReactor(Reactor):
             current = self.client.set_current(start_seq)
             if not current.ok:
                 detail += f" set_current({start_seq}): {current.result}"
-            if job.mode == "AUTO":
+            if job.mode in ("AUTO", "GUIDED"):  # GUIDED: the companion takes the new mission over
                 mode_set = True
             elif job.mode in _AUTO_FROM:
                 mode_set = self._set_auto()
@@ -300,6 +347,7 @@ class UplinkReactor(Reactor):
             retransmissions=report.retransmissions,
             detail=detail.strip(),
             visits=job.visits,
+            companion_takeover=report.ok and job.mode == "GUIDED",
         )
 
     def _send_timing(self, plan_id: int, conversion: MissionConversion, method: str) -> None:
@@ -365,6 +413,8 @@ class UplinkReactor(Reactor):
             return
         self.records.append(record)
         t_s = self.time_of(tick)
+        if record.companion_takeover and record.result == str(MissionResult.SUCCESS):
+            self._takeover = (record.plan_id, self._now_s() + COMPANION_TAKEOVER_S)
         if record.result == str(MissionResult.SUCCESS):
             if self._pending is not None and self._pending.plan_id == record.plan_id:
                 self._pending = None

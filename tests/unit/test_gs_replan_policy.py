@@ -4,6 +4,7 @@ clock, and does not hand a node to the other UAV for a small gain."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -217,3 +218,86 @@ def test_a_node_changes_uav_only_for_a_real_gain() -> None:
     # n1 collected by uav1: a plan without it keeps the assignment of what is left
     left = {"uav1": ("n3",), "uav2": ("n4", "n2")}
     assert worth_adopting(current, _two_uav_plan(left, 220.0), collected=frozenset({"n1"}), **policy)
+
+
+def test_upload_in_guided_leaves_the_vehicle_to_its_companion(scenario: Scenario) -> None:
+    """Over real UDP to the emulated autopilot (its offboard timeout off), flying GUIDED as under a
+    companion: a new plan is uploaded and verified but the mode stays GUIDED (AUTO would have the
+    autopilot fly the mission untimed until the companion takes it back); no companion confirms
+    the plan, so COMPANION_TAKEOVER_S later the vehicle is handed to AUTO, its mission."""
+    from ground_station.agent.uplink import COMPANION_TAKEOVER_S, UplinkReactor
+    from ground_station.planning.fast import FastPlanner
+    from protocol.mavlink.modes import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PlaneMode
+    from protocol.plan import plan_to_json
+    from protocol.trex import Interval
+    from tests.integration.vehicle_harness import port_of, running_vehicles
+
+    plan = dataclasses.replace(
+        FastPlanner().plan(problem_from_scenario(scenario), time_limit_s=0.5), plan_id=1
+    )
+    plan_token = Token(
+        timeline="plan",
+        predicate="Plan",
+        start=Interval.singleton(0.0),
+        end=Interval.from_s(0.0),
+        params={"plan_id": 1, "plan_json": plan_to_json(plan).decode(), "collected": ()},
+    )
+    with running_vehicles(("uav1",), rtf=10.0, param_overrides={"AMPE_FS_OFB_TOUT": 0.0}) as (_h, vehicles):
+        gcs = open_udp_endpoint(connect=("127.0.0.1", port_of(vehicles[0])), system_id=255, component_id=190)
+        link = UavLink("uav1", gcs, target_system=1)
+        try:
+            clock = ManualClock()
+            uav = scenario.uav("uav1")
+            telemetry = TelemetryReactor(
+                {"uav1": link},
+                ltp=scenario.ltp,
+                capacities_j={"uav1": (uav.battery_propulsion_j, uav.battery_transceiver_j)},
+            )
+            feeder = _Feeder(["plan"])
+            uplink = UplinkReactor("uav1", link, ltp=scenario.ltp, acceptance_radius_m=20.0, clock=clock)
+            recorder = Recorder([state_timeline("uav1")])
+            agent = Agent(
+                "gs",
+                clock,
+                period_s=1.0,
+                reactors=[telemetry, feeder, uplink, recorder],
+                deliberation_wait_s=None,
+            )
+            agent.step()  # heartbeat: the vehicle starts streaming to us
+            assert link.wait_received(60, 10.0), "no telemetry from the vehicle"
+            guided = (float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(PlaneMode.GUIDED))
+            assert uplink._command(176, guided), "the vehicle refused GUIDED"
+            assert link.wait_received(link.received + 60, 10.0), "telemetry stopped"
+            agent.step()
+            assert recorder.seen[-1].params["mode"] == "GUIDED"
+            feeder.queue.append(plan_token)
+            agent.step()  # plan dispatched, upload starts
+            agent.step()  # the confirmed upload is collected
+            record = uplink.records[-1]
+            assert (record.result, record.operation, record.companion_takeover) == ("success", "upload", True)
+            assert vehicles[0].mode == PlaneMode.GUIDED and uplink.client.vehicle_mission is not None
+            clock.advance(COMPANION_TAKEOVER_S - 2.0)
+            agent.step()
+            agent.step()
+            assert len(uplink.records) == 1 and vehicles[0].mode == PlaneMode.GUIDED  # still the companion's
+            clock.advance(3.0)
+            agent.step()  # the hand-back is dispatched
+            agent.step()  # and collected
+            back = uplink.records[-1]
+            assert (back.operation, back.result, back.mode_set) == ("hand_back", "success", True), back
+            assert vehicles[0].mode == PlaneMode.AUTO
+        finally:
+            link.close()
+
+
+class _Feeder(Reactor):
+    """Owns timelines and posts, at the next tick, the tokens a test queues."""
+
+    def __init__(self, timelines: list[str]) -> None:
+        super().__init__("feeder", internal_timelines=timelines)
+        self.queue: list[Token] = []
+
+    def synchronize(self, tick: int) -> None:
+        for token in self.queue:
+            self.post_observation(token)
+        self.queue = []
