@@ -1,9 +1,11 @@
 """The common agent (thesis 1.7, 4.2.2): one T-REX agent at the base station for the whole fleet.
 
 Reactors, in tick order: telemetry (``state.<uav>``), nodes (``nodes``), base station
-(``base.data``), planner (``plan``), one uplink per UAV (``mission.<uav>``). The agent
-never waits for a deliberation past its latency (``deliberation_wait_s = 0``): the fleet
-flies on while the planner thinks, as it would in the air.
+(``base.data``), planner (``plan``), one uplink per UAV (``mission.<uav>``), which takes the
+compact path and thins the telemetry on an Iridium-class link (the scenario UAV's ``link``,
+:mod:`ground_station.uplink.link_class`). The agent never waits for a deliberation past its
+latency (``deliberation_wait_s = 0``): the fleet flies on while the planner thinks, as it
+would in the air.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from ground_station.agent.uplink import UplinkReactor
 from ground_station.agent.world import BaseStationReactor, NodeReactor
 from ground_station.ledger import DataLedger
 from ground_station.uplink import RtoSettings, UplinkSettings
+from ground_station.uplink.link_class import compact_settings, link_class
 from protocol.bus import Bus
 from protocol.clock import Clock
 from protocol.scenario import Scenario
@@ -85,6 +88,9 @@ class CommonAgent:
             ),
             self.fleet,
         )
+        # Mission seconds per protocol (wall) second: a run faster than real time scales its links.
+        time_scale = float(getattr(clock, "real_time_factor", 1.0))
+        link_classes = {u.id: link_class(u.link) for u in scenario.uavs}
         self.uplinks = {
             u.id: UplinkReactor(
                 u.id,
@@ -94,6 +100,13 @@ class CommonAgent:
                 clock=clock,
                 settings=settings.uplink,
                 latency_ticks=settings.uplink_latency_ticks,
+                compact=(
+                    compact_settings(link_classes[u.id], time_scale=time_scale)
+                    if link_classes[u.id].high_latency
+                    else None
+                ),
+                time_scale=time_scale,
+                stream_intervals_s=link_classes[u.id].stream_intervals_s,
             )
             for u in scenario.uavs
         }

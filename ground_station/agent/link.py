@@ -6,7 +6,8 @@ The endpoint's socket is read by one thread, which
   big-endian microsecond UTC timestamp, then the raw MAVLink bytes), and sent frames too,
   as MAVProxy logs both directions;
 * queues every message for the telemetry reactor (:meth:`UavLink.drain_telemetry`);
-* queues mission-protocol messages (and COMMAND_ACK) for the uplink client (:attr:`UavLink.mission_port`),
+* queues mission-protocol messages (and COMMAND_ACK, and the compact plan uplink's
+  AMPE_PLAN_CHUNK_ACK and AMPE_PLAN_SUMMARY) for the uplink client (:attr:`UavLink.mission_port`),
   which blocks on them during a transfer without stealing telemetry from anyone.
 
 Sends come from the agent thread (heartbeats) and the uplink worker; a lock serialises
@@ -20,7 +21,7 @@ import struct
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -35,8 +36,11 @@ MISSION_PROTOCOL_TYPES = frozenset(
         "MISSION_ITEM_INT",
         "MISSION_CURRENT",
         "COMMAND_ACK",
+        "AMPE_PLAN_CHUNK_ACK",
+        "AMPE_PLAN_SUMMARY",
     }
 )
+_MAV_CMD_SET_MESSAGE_INTERVAL = 511
 _TLOG_STAMP = struct.Struct(">Q")
 
 
@@ -97,7 +101,11 @@ class UavLink:
     """The ground station's side of one UAV link (see the module docstring).
 
     ``endpoint`` should be in ``connect`` mode towards the link emulator's ground port (or
-    the vehicle); ``tlog`` may be ``None`` to log nothing.
+    the vehicle); ``tlog`` may be ``None`` to log nothing. ``stream_intervals_s`` (message id
+    -> mission seconds, see :meth:`request_stream_intervals`) go to the vehicle ahead of the
+    link's first frame: the vehicle starts talking on a link when it first hears the ground
+    station, and on a slow link its default streams would otherwise fill the link's queue
+    before the request arrives.
     """
 
     def __init__(
@@ -108,6 +116,7 @@ class UavLink:
         target_system: int,
         target_component: int = 1,
         tlog: TlogWriter | None = None,
+        stream_intervals_s: Mapping[int, float] | None = None,
     ) -> None:
         self.uav_id = uav_id
         self.endpoint = endpoint
@@ -115,6 +124,9 @@ class UavLink:
         self.target_component = target_component
         self._tlog = tlog
         self._send_lock = threading.Lock()
+        self.stream_intervals_s: dict[int, float] = dict(stream_intervals_s or {})
+        self._streams_requested = not self.stream_intervals_s
+        self._preamble_lock = threading.Lock()
         self._telemetry: deque[Any] = deque()
         self._telemetry_lock = threading.Condition()
         self.mission_port = _MissionPort(self)
@@ -124,11 +136,39 @@ class UavLink:
         self._thread.start()
 
     def send(self, msg: Any) -> bytes:
+        with self._preamble_lock:
+            preamble, self._streams_requested = not self._streams_requested, True
+        if preamble:
+            self.request_stream_intervals(self.stream_intervals_s)
         with self._send_lock:
             frame = self.endpoint.send(msg)
         if self._tlog is not None:
             self._tlog.write(frame)
         return frame
+
+    def request_stream_intervals(self, intervals_s: Mapping[int, float]) -> None:
+        """Ask the vehicle to stream each message id at its interval on this link (mission
+        seconds; < 0 turns the stream off): one SET_MESSAGE_INTERVAL each, not waited for (the
+        caller repeats the request now and then, which also covers a lost one or a vehicle
+        restart; the COMMAND_ACKs go to :attr:`mission_port`, where transfers skip them)."""
+        mav = self.endpoint.mav
+        for msg_id, interval_s in intervals_s.items():
+            interval_us = -1.0 if interval_s < 0.0 else interval_s * 1e6
+            self.send(
+                mav.command_long_encode(
+                    self.target_system,
+                    self.target_component,
+                    _MAV_CMD_SET_MESSAGE_INTERVAL,
+                    0,
+                    float(msg_id),
+                    interval_us,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                )
+            )
 
     def drain_telemetry(self) -> list[Any]:
         """Every message received since the last call, in arrival order."""

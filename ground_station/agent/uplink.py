@@ -23,19 +23,37 @@ that fails leaves the vehicle on its previous mission (the
 mission protocol commits only a complete transfer) and nothing else is sent; the plan is
 tried again at the next tick, up to ``max_attempts``. The outcome of every attempt is
 posted as a ``Mission`` observation.
+
+On an Iridium-class link (``compact`` settings given, see :mod:`ground_station.uplink.link_class`)
+the same waypoints go instead as a compact plan to the companion
+(:class:`~ground_station.uplink.CompactPlanUplink`: a few AMPE_PLAN_CHUNK frames, verified by
+the companion's AMPE_PLAN_SUMMARY, whose CRC-32 must be that of the ground station's own
+expansion); the companion installs the mission on its autopilot over the local link and
+keeps the current item on the plan, so the ground station only switches the vehicle to AUTO
+if it is not. Each attempt of a plan goes under its own id on the wire
+(``plan_id * COMPACT_IDS_PER_PLAN + attempt``): the companion never mixes the chunks of a
+failed attempt with those of the next. Given ``stream_intervals_s``, the reactor also sets
+the vehicle's telemetry rates on its link (SET_MESSAGE_INTERVAL, repeated every
+``STREAM_REFRESH_S``).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
 from ground_station.agent.link import UavLink
 from ground_station.agent.planner import PLAN_TIMELINE, mission_timeline, plan_of
 from ground_station.agent.telemetry import state_timeline
-from ground_station.uplink import MissionResult, MissionUplinkClient, UplinkSettings
+from ground_station.uplink import (
+    CompactPlanUplink,
+    CompactUplinkSettings,
+    MissionResult,
+    MissionUplinkClient,
+    UplinkSettings,
+)
 from protocol.clock import Clock, WallClock
 from protocol.frames import LocalTangentPlane
 from protocol.mavlink.messages import plan_summary_message, waypoint_time_messages
@@ -60,6 +78,8 @@ _AUTO_FROM = frozenset({"LOITER", "MANUAL", "?"})  # modes the uplink switches t
 COMPANION_TAKEOVER_S = 10.0  # mission s the companion has to confirm a plan sent in GUIDED
 _CORNER_SKIP_M = 100.0  # a path corner this close to where the mission lands is already behind
 COMPANION_COMPONENT_ID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: the UAV's companion daemon
+COMPACT_IDS_PER_PLAN = 8  # wire ids per plan on the compact path: one per attempt
+STREAM_REFRESH_S = 60.0  # mission seconds between repeats of the stream-rate requests
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -81,6 +101,9 @@ class UplinkRecord:
     detail: str
     visits: tuple[str, ...] = ()
     companion_takeover: bool = False  # uploaded in GUIDED: the companion is to take it over
+    bytes_sent: int = 0  # compact path: every frame the ground station put on the link
+    transfer_s: float | None = None  # mission seconds to the end of the transfer (before verifying)
+    vehicle_plan_id: int | None = None  # the id the plan went under (compact path: per attempt)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -93,6 +116,9 @@ class _Job:
     vehicle_t_s: float = math.nan  # the vehicle's time at started_s (plans are timed on it)
     retire: bool = False  # the plan leaves this UAV out: send it home
     hand_back: bool = False  # the companion did not take the plan over: AUTO
+    attempt: int = 1
+    waypoints: tuple[TimedWaypoint, ...] = ()  # what the mission flies (the compact path sends these)
+    home_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     method: str = "unknown"  # the planner that made the plan (for AMPE_PLAN_SUMMARY)
 
 
@@ -101,7 +127,10 @@ class UplinkReactor(Reactor):
 
     ``clock`` is mission time (thread-safe; the worker reads it). ``protocol_clock`` times the
     mission protocol (default: wall time, the time the link and the vehicle's mission server
-    keep; its timers follow the round trip it measures).
+    keep; its timers follow the round trip it measures). ``compact``: use the compact plan
+    uplink with these settings (on ``protocol_clock``), for an Iridium-class link;
+    ``time_scale`` is mission seconds per ``protocol_clock`` second (for the records).
+    ``stream_intervals_s``: telemetry rates to set on the link (message id -> mission s).
     """
 
     def __init__(
@@ -117,7 +146,12 @@ class UplinkReactor(Reactor):
         lead_s: float = 5.0,
         max_attempts: int = 3,
         latency_ticks: int = 1,
+        compact: CompactUplinkSettings | None = None,
+        time_scale: float = 1.0,
+        stream_intervals_s: Mapping[int, float] | None = None,
     ) -> None:
+        if compact is not None and not 1 <= max_attempts < COMPACT_IDS_PER_PLAN:
+            raise ValueError(f"max_attempts: must be 1..{COMPACT_IDS_PER_PLAN - 1} on the compact path")
         super().__init__(
             f"uplink.{uav_id}",
             internal_timelines=(mission_timeline(uav_id),),
@@ -143,6 +177,20 @@ class UplinkReactor(Reactor):
             settings=settings,
             clock=protocol_clock or WallClock(),
         )
+        self.compact = (
+            None
+            if compact is None
+            else CompactPlanUplink(
+                link.mission_port,
+                target_system=link.target_system,
+                target_component=COMPANION_COMPONENT_ID,
+                settings=compact,
+                clock=protocol_clock or WallClock(),
+            )
+        )
+        self._time_scale = time_scale
+        self._stream_intervals_s = dict(stream_intervals_s or {})
+        self._next_streams_s = -math.inf
         self._pending: Plan | None = None
         self._attempts = 0
         self._companion_plan_id = -1  # the latest plan the companion confirmed
@@ -173,6 +221,12 @@ class UplinkReactor(Reactor):
                 self._companion_plan_id = int(confirmed)
             if self._takeover is not None and self._companion_plan_id == self._takeover[0]:
                 self._takeover = None
+
+    def synchronize(self, tick: int) -> None:
+        t_s = self.time_of(tick)
+        if self._stream_intervals_s and t_s >= self._next_streams_s:
+            self._next_streams_s = t_s + STREAM_REFRESH_S
+            self._link.request_stream_intervals(self._stream_intervals_s)
 
     def has_work(self) -> bool:
         return self._pending is not None or (
@@ -246,6 +300,9 @@ class UplinkReactor(Reactor):
             mode=self._mode,
             visits=uav_plan.visits,
             method=plan.method,
+            attempt=self._attempts,
+            waypoints=tuple(ahead),
+            home_ned_m=(home[0], home[1], home[2]),
         )
 
     def _vehicle_now_s(self, tick: int) -> float:
@@ -305,7 +362,7 @@ class UplinkReactor(Reactor):
                 result=str(MissionResult.SUCCESS),
                 operation="unchanged",
                 items=self._held_items(),
-                mission_crc32=mission_crc32(self.client.vehicle_mission or ()),
+                mission_crc32=mission_crc32(self._vehicle_mission() or ()),
                 start_seq=None,
                 mode_set=True,
                 frames_sent=0,
@@ -313,6 +370,8 @@ class UplinkReactor(Reactor):
                 detail="same visits as the mission flown",
                 visits=job.visits,
             )
+        if self.compact is not None:
+            return self._upload_compact(job, self.compact)
         items = job.conversion.items
         crc = mission_crc32(items)
         self._link.mission_port.clear()
@@ -326,12 +385,8 @@ class UplinkReactor(Reactor):
             current = self.client.set_current(start_seq)
             if not current.ok:
                 detail += f" set_current({start_seq}): {current.result}"
-            if job.mode in ("AUTO", "GUIDED"):  # GUIDED: the companion takes the new mission over
-                mode_set = True
-            elif job.mode in _AUTO_FROM:
-                mode_set = self._set_auto()
-            else:  # RTL: a failsafe or an operator chose it; the ground station does not override
-                detail += f" vehicle in {job.mode}: mode left as it is"
+            mode_set, mode_detail = self._fly_mission(job.mode)
+            detail += mode_detail
         return UplinkRecord(
             uav_id=self.uav_id,
             plan_id=job.plan_id,
@@ -347,8 +402,64 @@ class UplinkReactor(Reactor):
             retransmissions=report.retransmissions,
             detail=detail.strip(),
             visits=job.visits,
+            transfer_s=self._mission_s(report.transfer_s),
+            vehicle_plan_id=job.plan_id,
             companion_takeover=report.ok and job.mode == "GUIDED",
         )
+
+    def _upload_compact(self, job: _Job, compact: CompactPlanUplink) -> UplinkRecord:
+        """The plan's waypoints as a compact plan to the companion, which installs and verifies
+        them; then AUTO if the vehicle is not flying its mission (the companion takes GUIDED
+        from there and keeps the current item on its plan)."""
+        wire_id = job.plan_id * COMPACT_IDS_PER_PLAN + job.attempt
+        self._link.mission_port.clear()
+        report = compact.send(job.waypoints, wire_id, ltp=self._ltp, home_ned_m=job.home_ned_m)
+        mode_set, detail = False, report.detail
+        if report.ok:
+            mode_set, mode_detail = self._fly_mission(job.mode)
+            detail += mode_detail
+        stats = compact.last_stats
+        held = compact.installed if report.ok else None
+        return UplinkRecord(
+            uav_id=self.uav_id,
+            plan_id=job.plan_id,
+            started_s=job.started_s,
+            finished_s=self._now_s(),
+            result=str(report.result),
+            operation=report.operation,
+            items=0 if held is None else len(held.items),
+            mission_crc32=0 if held is None else held.mission_crc32,
+            start_seq=None,
+            mode_set=mode_set,
+            frames_sent=report.frames_sent,
+            retransmissions=report.retransmissions,
+            detail=detail.strip(),
+            visits=job.visits,
+            bytes_sent=0 if stats is None else stats.bytes,
+            transfer_s=self._mission_s(report.transfer_s),
+            vehicle_plan_id=wire_id,
+        )
+
+    def _mission_s(self, protocol_s: float | None) -> float | None:
+        return None if protocol_s is None else protocol_s * self._time_scale
+
+    def _fly_mission(self, mode: str) -> tuple[bool, str]:
+        """After a confirmed upload: AUTO unless the vehicle flies it already; ``(mode_set, detail)``."""
+        if mode == "AUTO":
+            return True, ""
+        if mode == "GUIDED":  # the companion's: it takes the new mission once verified
+            return True, " GUIDED: the companion takes it over"
+        if mode in _AUTO_FROM:
+            return self._set_auto(), ""
+        # RTL: a failsafe or an operator chose it; the ground station does not override
+        return False, f" vehicle in {mode}: mode left as it is"
+
+    def _vehicle_mission(self) -> tuple[MissionItem, ...] | None:
+        """The mission last confirmed on the vehicle, by whichever path put it there."""
+        if self.compact is not None:
+            installed = self.compact.installed
+            return None if installed is None else installed.items
+        return self.client.vehicle_mission
 
     def _send_timing(self, plan_id: int, conversion: MissionConversion, method: str) -> None:
         """The plan's timing to the companion, once per confirmed upload: the times first, so
@@ -383,7 +494,7 @@ class UplinkReactor(Reactor):
         )
 
     def _held_items(self) -> int:
-        held = self.client.vehicle_mission
+        held = self._vehicle_mission()
         return 0 if held is None else len(held)
 
     def _set_auto(self) -> bool:
@@ -402,7 +513,8 @@ class UplinkReactor(Reactor):
                     self._link.target_system, self._link.target_component, command, attempt, *p
                 )
             )
-            while (msg := port.recv(self.client.rtt.rto_s())) is not None:
+            rtt = self.client.rtt if self.compact is None else self.compact.rtt
+            while (msg := port.recv(rtt.rto_s())) is not None:
                 if msg.get_type() == "COMMAND_ACK" and msg.command == command:
                     return bool(msg.result == _RESULT_ACCEPTED)
         return False
@@ -419,7 +531,7 @@ class UplinkReactor(Reactor):
             if self._pending is not None and self._pending.plan_id == record.plan_id:
                 self._pending = None
             self._flying = record.visits
-            held = self.client.vehicle_mission
+            held = self._vehicle_mission()
             if held is not None:
                 self.missions[record.plan_id] = held
         self.post_observation(
