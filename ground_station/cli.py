@@ -66,9 +66,20 @@ def fly(
         typer.Option("--until-s", help="stop at this mission time (default: the scenario's duration)"),
     ] = None,
     quiet: Annotated[bool, typer.Option("--quiet", help="no live progress table")] = False,
+    kill_station_at: Annotated[
+        float | None,
+        typer.Option("--kill-station-at", help="fault: crash the ground station this many mission s in"),
+    ] = None,
+    restart_after: Annotated[
+        float, typer.Option("--restart-after", help="fault: restart the crashed ground station after s")
+    ] = 30.0,
+    lose_uav: Annotated[
+        list[str] | None,
+        typer.Option("--lose-uav", help="fault: UAV@S loses the UAV for good S mission s in (repeatable)"),
+    ] = None,
 ) -> None:
     """Fly a whole mission in SITL: simulator, link emulators and the ground-station agent."""
-    from ground_station.run.fly import FlyError, FlySettings, default_run_dir
+    from ground_station.run.fly import FaultSettings, FlyError, FlySettings, default_run_dir, parse_lose_uav
     from ground_station.run.fly import fly as fly_mission
     from ground_station.run.progress import LiveProgress, progress_table
     from ground_station.run.report import write_run_folder
@@ -79,7 +90,16 @@ def fly(
     try:
         run = fly_mission(
             scenario,
-            FlySettings(out_dir=run_dir, real_time_factor=real_time_factor, until_s=until_s),
+            FlySettings(
+                out_dir=run_dir,
+                real_time_factor=real_time_factor,
+                until_s=until_s,
+                faults=FaultSettings(
+                    kill_station_at_s=kill_station_at,
+                    restart_after_s=restart_after,
+                    lose_uavs=dict(parse_lose_uav(text) for text in lose_uav or ()),
+                ),
+            ),
             on_tick=live,
         )
     except FlyError as err:

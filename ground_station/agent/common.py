@@ -37,7 +37,8 @@ class CommonAgentSettings:
 
     ``planner_budget_wall_s`` is the wall time one deliberation of the planner may take;
     ``planner_latency_ticks`` when its result is due. ``capture_radius_m``: a UAV this close
-    to a node has collected it; ``acceptance_radius_m`` goes into every mission waypoint.
+    to a node has collected it; ``acceptance_radius_m`` goes into every mission waypoint;
+    a UAV without a position fix for ``lost_after_s`` (mission time) is lost.
     """
 
     period_s: float = 1.0
@@ -46,6 +47,7 @@ class CommonAgentSettings:
     uplink_latency_ticks: int = 2
     capture_radius_m: float = 50.0
     acceptance_radius_m: float = 20.0
+    lost_after_s: float = 30.0
     thresholds: ReplanThresholds = field(default_factory=ReplanThresholds)
     uplink: UplinkSettings = field(
         default_factory=lambda: UplinkSettings(rto=RtoSettings(initial_rtt_s=0.2, floor_s=0.05))
@@ -68,7 +70,9 @@ class CommonAgent:
     ) -> None:
         self.scenario = scenario
         self.settings = settings
-        self.fleet = FleetView(scenario, capture_radius_m=settings.capture_radius_m)
+        self.fleet = FleetView(
+            scenario, capture_radius_m=settings.capture_radius_m, lost_after_s=settings.lost_after_s
+        )
         self.telemetry = TelemetryReactor(
             links,
             ltp=scenario.ltp,

@@ -8,6 +8,14 @@ has been within ``capture_radius_m`` of it, or once its message reached the base
 Delivered message ids, and the UAV that handed each to the base, come from the base's ledger.
 Node positions start at the scenario's fix at t = 0 and follow
 ``Node`` observations (the world's node reports) when they come.
+
+A UAV from which no new position fix has come for more than ``lost_after_s`` of the ground
+station's mission time is lost (crashed, or its link gone for good; the age is counted on the
+station's clock from when the fix was first seen, not from the vehicle's own timestamp, which
+lags when the simulator falls behind): the fleet state reports it dead, so the planner drops
+it and gives its unvisited nodes to the others, and a plan that still flies it is stale
+(``LOST``). What it collected stays collected: that data went down with it unless delivered.
+A UAV heard again is alive again.
 """
 
 from __future__ import annotations
@@ -53,6 +61,7 @@ class EventKind(StrEnum):
     BEHIND = "behind"
     BATTERY = "battery"
     COLLECTED = "collected"
+    LOST = "lost"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -74,9 +83,11 @@ class _Uav:
 class FleetView:
     """Latest observed state of UAVs and nodes, and the checks of a plan against it."""
 
-    def __init__(self, scenario: Scenario, *, capture_radius_m: float) -> None:
+    def __init__(self, scenario: Scenario, *, capture_radius_m: float, lost_after_s: float = 30.0) -> None:
         self._scenario = scenario
         self.capture_radius_m = capture_radius_m
+        self.lost_after_s = lost_after_s
+        self._fix_seen: dict[str, tuple[float, float]] = {}  # uav -> (its fix time, station time first seen)
         self.uavs: dict[str, _Uav] = {u.id: _Uav() for u in scenario.uavs}
         self._capacity_j = {u.id: u.battery_propulsion_j for u in scenario.uavs}
         self.nodes: dict[str, NodeState] = {
@@ -149,11 +160,27 @@ class FleetView:
         """Every UAV has reported a position."""
         return all(u.state is not None for u in self.uavs.values())
 
+    def lost_uavs(self, t_s: float) -> tuple[str, ...]:
+        """The UAVs without a new fix for longer than ``lost_after_s`` at station time ``t_s``
+        (see the module docstring); notes, as of ``t_s``, which fixes are new."""
+        out = []
+        for uav_id, u in self.uavs.items():
+            if u.state is None:
+                continue
+            fix_s, seen_s = self._fix_seen.get(uav_id, (math.nan, t_s))
+            if u.state.t_s != fix_s:
+                fix_s, seen_s = u.state.t_s, t_s
+                self._fix_seen[uav_id] = (fix_s, seen_s)
+            if t_s - seen_s > self.lost_after_s:
+                out.append(uav_id)
+        return tuple(out)
+
     def fleet_state(self, t_s: float) -> FleetState:
         """The replanning input at ``t_s`` (requires :attr:`ready`)."""
         uavs = []
         delivered = set(self.delivered)
         bits = {n.id: n.data_bits for n in self._scenario.nodes}
+        lost = self.lost_uavs(t_s)
         for uav_id, u in self.uavs.items():
             if u.state is None:
                 raise RuntimeError(f"no position of {uav_id} observed yet")
@@ -168,6 +195,7 @@ class FleetView:
                     battery_transceiver_j=u.state.battery_transceiver_j,
                     buffer_used_bits=sum(bits[n] for n in u.collected if message_name(n) not in delivered),
                     held_message_ids=held,
+                    alive=uav_id not in lost,
                 )
             )
         nodes = tuple(
@@ -196,9 +224,14 @@ class FleetView:
         says whether the UAV flies this plan already (only then can it be behind it); a UAV's
         position and battery are compared with the plan at the time of its own fix."""
         out: list[PlanEvent] = []
+        lost = self.lost_uavs(t_s)
         for up in plan.uavs:
             u = self.uavs.get(up.uav_id)
             if u is None or u.state is None or not up.path:
+                continue
+            if up.uav_id in lost:
+                text = f"{up.uav_id} lost: no position fix for over {self.lost_after_s:.0f} s"
+                out.append(PlanEvent(kind=EventKind.LOST, text=text))
                 continue
             for token in up.tokens:
                 if (

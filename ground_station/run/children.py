@@ -38,6 +38,7 @@ class Child:
             list(argv), stdout=subprocess.PIPE, stderr=self._log, text=True, start_new_session=True
         )
         self.events: list[dict[str, Any]] = []
+        self._reaped = False
         self.ready = self._wait_ready(ready_timeout_s)
 
     def _wait_ready(self, timeout_s: float) -> dict[str, Any]:
@@ -77,6 +78,17 @@ class Child:
         """SIGTERM the group, wait, SIGKILL if needed; returns the JSON events printed after ready."""
         if self.proc.poll() is None:
             _signal_group(self.proc.pid, signal.SIGTERM)
+        return self._reap(timeout_s)
+
+    def kill(self, timeout_s: float = 5.0) -> list[dict[str, Any]]:
+        """SIGKILL the group at once (a crash: nothing is shut down in order) and reap it."""
+        _signal_group(self.proc.pid, signal.SIGKILL)
+        return self._reap(timeout_s)
+
+    def _reap(self, timeout_s: float) -> list[dict[str, Any]]:
+        if self._reaped:
+            return self.events
+        self._reaped = True
         try:
             out, _ = self.proc.communicate(timeout=timeout_s)
         except subprocess.TimeoutExpired:

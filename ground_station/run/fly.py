@@ -5,25 +5,32 @@ Step by step:
 1. load the scenario; make the run folder (``runs/<scenario>-<UTC timestamp>/`` by default);
 2. start one ``ampe-link`` per UAV with the UAV's ``link`` profile, towards the port that
    vehicle will listen on, and put the emulator's delays and rates on mission time (see
-   :mod:`ground_station.run.link_control`); open the ground station's MAVLink endpoint on
-   each, signed with a key made for the run (``keys/link.key``; everything logged to
-   ``tlogs/<uav>.tlog``);
-3. open a zenoh router on loopback, the data ledger (``ledger.jsonl``);
+   :mod:`ground_station.run.link_control`); make the run's signing key (``keys/link.key``);
+3. open a zenoh router on loopback;
 4. start ``ampe-sim run`` hosting every UAV of the scenario at the real-time factor, its
-   world (node positions, the short-range radio) connected to the router; everything the
-   vehicles talk to is up already, so no mission time is lost waiting for the ground station;
+   world (node positions, the short-range radio) connected to the router; the vehicles'
+   ground-station failsafe continues the mission (a data-collection mission flies out of
+   radio range, and must survive the ground station going down);
 5. start one companion daemon per UAV (``ampe-companion run``, :data:`COMPANION_PROGRAM`) on
    its vehicle's companion link, with the router and the real-time factor; the companions
    build their NMPC side by side and say ready once aligned with their autopilot's clock.
    Each takes the plan's timing the uplink sends after an upload, verifies the mission and
    flies it in GUIDED; the vehicle flies the mission in AUTO whenever its companion lets go;
-6. wait for every vehicle's first position, align mission time to it, start the base
-   station's radio endpoint and tick the common agent (telemetry, nodes, base station,
-   planner, uplink reactors) until the mission is complete (every node collected, every UAV
-   at the end of its mission), ``--until-s`` or the scenario's duration, or Ctrl-C/SIGTERM;
+6. open the ground station (:class:`~ground_station.run.station.Station`: signed MAVLink
+   links logged to ``tlogs/<uav>.tlog``, its zenoh session, the data ledger ``ledger.jsonl``,
+   the base radio endpoint, the common agent), wait for every vehicle's first position,
+   align mission time to it and tick the agent (telemetry, nodes, base station, planner,
+   uplink reactors) until the mission is complete (every node collected, every UAV at the
+   end of its mission), ``--until-s`` or the scenario's duration, or Ctrl-C/SIGTERM;
 7. stop everything (children by process group, terminated then killed, always reaped) and
    return what happened; :mod:`ground_station.run.report` writes the summary, plots and
    mission exports.
+
+Faults on demand (:class:`FaultSettings`, mission seconds after the mission start): the
+ground station crashed and restarted ``restart_after_s`` later (it recovers from the run
+folder and the vehicles, see :mod:`ground_station.run.station`), and UAVs lost for good
+(their link emulator and companion killed: the ground station hears nothing more of them,
+and the vehicle's data goes down with it).
 
 Why a real-time factor and not the lock-step clock: ``ampe-sim`` paces itself on the wall
 clock and ``ampe-link`` delays frames in wall time; neither joins the lock-step clock of
@@ -43,29 +50,26 @@ import signal
 import socket
 import sys
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from ground_station.agent.base_radio import BaseRadio
 from ground_station.agent.common import CommonAgent, CommonAgentSettings
-from ground_station.agent.link import TlogWriter, UavLink
 from ground_station.ledger import DataLedger
 from ground_station.run.children import Child, ChildError, ChildGroup
 from ground_station.run.clock import ScaledWallClock
 from ground_station.run.link_control import LinkControlError, link_stats, scale_to_mission_time
+from ground_station.run.station import Recovery, Station, StationError, StationWiring
 from protocol.bus import ZenohBus, ZenohSettings
 from protocol.errors import InputError
-from protocol.mavlink import SigningConfig, generate_key_file, open_udp_endpoint
+from protocol.mavlink import generate_key_file
 from protocol.scenario import Scenario, load_scenario
 
 _log = logging.getLogger(__name__)
 
-GCS_SYSTEM_ID = 255
-GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER
-GCS_SIGNING_LINK_ID = 0
 VEHICLE_SIGNING_LINK_ID = 1
 SIM_SYSID_BASE = 1
 SIM_PORT_STRIDE = 10  # ampe-sim's per-vehicle port offset
@@ -83,6 +87,17 @@ class FlyError(RuntimeError):
 
 
 @dataclass(frozen=True, kw_only=True)
+class FaultSettings:
+    """Faults to inject, in mission seconds after the mission start (see the module docstring):
+    ``kill_station_at_s`` crashes the ground station, restarted ``restart_after_s`` later;
+    ``lose_uavs`` maps UAV ids to when each is lost for good."""
+
+    kill_station_at_s: float | None = None
+    restart_after_s: float = 30.0
+    lose_uavs: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, kw_only=True)
 class FlySettings:
     """Options of ``ampe fly``."""
 
@@ -92,6 +107,7 @@ class FlySettings:
     seed: int | None = None
     first_fix_timeout_s: float = 20.0
     agent: CommonAgentSettings | None = None
+    faults: FaultSettings = field(default_factory=FaultSettings)
 
 
 @dataclass(kw_only=True)
@@ -102,6 +118,7 @@ class FlyRun:
     scenario_path: Path
     settings: FlySettings
     agent: CommonAgent | None = None
+    station: Station | None = None
     end_reason: str = ""
     started_s: float = math.nan
     ended_s: float = math.nan
@@ -112,6 +129,9 @@ class FlyRun:
     children: list[str] = field(default_factory=list)
     companions: dict[str, Any] = field(default_factory=dict)
     ledger: DataLedger | None = None
+    station_crashes: list[float] = field(default_factory=list)  # mission times the station was killed
+    recoveries: list[Recovery] = field(default_factory=list)  # what each restart recovered
+    uavs_lost: dict[str, float] = field(default_factory=dict)  # UAV -> mission time it was lost
 
 
 def default_run_dir(scenario_path: Path, root: Path = Path("runs")) -> Path:
@@ -132,10 +152,13 @@ def program(name: str) -> str:
 
 def vehicle_link_params(real_time_factor: float) -> list[str]:
     """The vehicles' mission-transfer timers (kept on the wall clock by ``ampe-sim``) put on mission
-    time, like the links; never below the parameters' lower limits."""
+    time, like the links, never below the parameters' lower limits; and the ground-station
+    failsafe set to continue the mission (``AMPE_FS_GCS_ACT=0``): the fleet flies on when the
+    ground station goes down, which comes back and takes over (:mod:`ground_station.run.station`)."""
     return [
         f"AMPE_MIS_RTRY_MS={max(50, round(1500 / real_time_factor))}",
         f"AMPE_MIS_TOUT_MS={max(100, round(10_000 / real_time_factor))}",
+        "AMPE_FS_GCS_ACT=0",
     ]
 
 
@@ -202,10 +225,9 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
     root = logging.getLogger()
     root.addHandler(handler)
     root.setLevel(logging.INFO)
+    _check_faults(scenario, settings.faults)
     children = ChildGroup()
-    links: dict[str, UavLink] = {}
     bus: ZenohBus | None = None
-    radio: BaseRadio | None = None
     clock: ScaledWallClock | None = None
     wall0 = time.monotonic()
     previous_sigterm = signal.signal(signal.SIGTERM, _raise_interrupt)
@@ -223,6 +245,7 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
         if not key_path.exists():
             generate_key_file(key_path)
         (out / "links").mkdir(exist_ok=True)
+        ground_ports: dict[str, int] = {}
         for k, uav in enumerate(scenario.uavs):
             relay = children.start(
                 f"link-{uav.id}",
@@ -240,26 +263,9 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
                 log_path=out / "logs" / f"link-{uav.id}.log",
             )
             run.link_params[uav.id] = scale_to_mission_time(int(relay.ready["control_port"]), rtf)
-            endpoint = open_udp_endpoint(
-                connect=("127.0.0.1", int(relay.ready["ground_port"])),
-                system_id=GCS_SYSTEM_ID,
-                component_id=GCS_COMPONENT_ID,
-                signing=SigningConfig(
-                    key_path=key_path,
-                    link_id=GCS_SIGNING_LINK_ID,
-                    timestamp_path=keys / f"gcs-{uav.id}.signing-ts",
-                ),
-            )
-            links[uav.id] = UavLink(
-                uav.id,
-                endpoint,
-                target_system=SIM_SYSID_BASE + k,
-                tlog=TlogWriter(out / "tlogs" / f"{uav.id}.tlog"),
-            )
+            ground_ports[uav.id] = int(relay.ready["ground_port"])
         zenoh_endpoint = f"tcp/127.0.0.1:{_free_tcp_port()}"
         bus = ZenohBus.open(ZenohSettings(mode="router", listen_endpoints=(zenoh_endpoint,)))
-        ledger = DataLedger(out / "ledger.jsonl")
-        run.ledger = ledger
         sim = children.start(
             "sim",
             [
@@ -288,37 +294,49 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
             log_path=out / "logs" / "sim.log",
         )
         announced = {v["uav"]: int(v["sysid"]) for v in sim.ready["vehicles"]}
-        for uav_id, link in links.items():
-            if announced.get(uav_id) != link.target_system:
+        for k, uav in enumerate(scenario.uavs):
+            if announced.get(uav.id) != SIM_SYSID_BASE + k:
                 raise FlyError(
-                    f"ampe-sim gave {uav_id} system id {announced.get(uav_id)}, expected {link.target_system}"
+                    f"ampe-sim gave {uav.id} system id {announced.get(uav.id)}, expected {SIM_SYSID_BASE + k}"
                 )
         _start_companions(children, scenario_path, sim.ready["vehicles"], zenoh_endpoint, rtf, out)
         run.children = [c.name for c in children.children]
-        first_s = _first_fixes(links, settings.first_fix_timeout_s)
-        clock = ScaledWallClock(rtf, now_s=first_s)
-        radio = BaseRadio(
-            bus,
-            ledger,
-            node_ids=[n.id for n in scenario.nodes],
-            pos_ned_m=scenario.base.pos_ned_m,
-            now_s=clock.now_s,
+        wiring = StationWiring(
+            ground_ports=ground_ports,
+            target_systems=announced,
+            key_path=key_path,
+            zenoh_endpoint=zenoh_endpoint,
         )
-        agent = CommonAgent(
+        agent_settings = settings.agent or agent_settings_for(scenario, rtf)
+
+        def open_station(recover: bool) -> Station:
+            opened, _ = Station.open(
+                scenario,
+                wiring,
+                out,
+                settings=agent_settings,
+                first_fix_timeout_s=settings.first_fix_timeout_s,
+                clock=clock,
+                recover=recover,
+            )
+            return opened
+
+        station, clock = Station.open(
             scenario,
-            links,
-            clock=clock,
-            bus=bus,
-            ledger=ledger,
-            settings=settings.agent or agent_settings_for(scenario, rtf),
-            start_s=float(math.ceil(first_s)),
+            wiring,
+            out,
+            settings=agent_settings,
+            first_fix_timeout_s=settings.first_fix_timeout_s,
+            real_time_factor=rtf,
         )
-        run.agent = agent
-        run.started_s = agent.next_tick_s
-        run.end_reason = _fly_loop(run, agent, clock, sim, until_s, on_tick)
+        run.station, run.agent, run.ledger = station, station.agent, station.ledger
+        run.started_s = station.agent.next_tick_s
+        run.end_reason = _fly_loop(run, open_station, clock, children, sim, until_s, on_tick)
     except KeyboardInterrupt:
         run.end_reason = "interrupted"
     except ChildError as exc:
+        raise FlyError(str(exc)) from None
+    except StationError as exc:
         raise FlyError(str(exc)) from None
     finally:
         previous_sigint = signal.signal(signal.SIGINT, signal.SIG_IGN)  # cleanup must not be cut short
@@ -331,27 +349,13 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
                     run.link_stats[uav_id] = link_stats(int(child.ready["control_port"]))
                 except (LinkControlError, OSError) as exc:
                     run.link_stats[uav_id] = {"error": str(exc)}
-            # Links first: a transfer still running on a worker then fails at once instead of
-            # waiting out its retries, so closing the agent does not wait for it.
-            for uav_id, uav_link in links.items():
-                stats = uav_link.endpoint.stats()
-                run.endpoint_stats[uav_id] = {
-                    "signed": uav_link.endpoint.signed,
-                    "frames_sent": stats.frames_sent,
-                    "frames_accepted": stats.frames_accepted,
-                    "rejected": {str(reason): n for reason, n in stats.rejected.items()},
-                }
-                uav_link.close()
-            if run.agent is not None:
-                run.agent.close()
-            if radio is not None:
-                radio.close()
+            if run.station is not None and not run.station.closed:
+                run.endpoint_stats = run.station.endpoint_stats()
+                run.station.close()
             children.stop_all()
             run.companions = _companion_outcomes(children, out, scenario.companion.controller)
             if bus is not None:
                 bus.close()
-            if run.ledger is not None:
-                run.ledger.close()
             run.wall_s = time.monotonic() - wall0
             root.removeHandler(handler)
             handler.close()
@@ -447,36 +451,83 @@ def _links_of(children: ChildGroup) -> list[tuple[str, Child]]:
     ]
 
 
-def _first_fixes(links: dict[str, UavLink], timeout_s: float) -> float:
-    """Heartbeat every link until each vehicle's position arrives; the latest vehicle time seen."""
-    deadline = time.monotonic() + timeout_s
-    seen: dict[str, float] = {}
-    while len(seen) < len(links):
-        if time.monotonic() > deadline:
-            missing = sorted(set(links) - set(seen))
-            raise FlyError(f"no position from {', '.join(missing)} within {timeout_s:.0f} s wall")
-        for uav_id, link in links.items():
-            link.send(link.endpoint.mav.heartbeat_encode(6, 8, 0, 0, 4))  # GCS, no autopilot, active
-            link.wait_received(link.received + 1, 0.05)
-            for msg in link.drain_telemetry():
-                if msg.get_type() == "GLOBAL_POSITION_INT":
-                    seen[uav_id] = msg.time_boot_ms / 1000.0
-    return max(seen.values())
+def parse_lose_uav(text: str) -> tuple[str, float]:
+    """``UAV@S`` of ``--lose-uav``: the UAV id and the mission seconds after the start."""
+    uav_id, sep, at = text.partition("@")
+    try:
+        at_s = float(at)
+    except ValueError:
+        at_s = math.nan
+    if not sep or not uav_id or not math.isfinite(at_s):
+        raise InputError("command line", "--lose-uav", f"{text!r} is not UAV@SECONDS")
+    return uav_id, at_s
+
+
+def _check_faults(scenario: Scenario, faults: FaultSettings) -> None:
+    uav_ids = {u.id for u in scenario.uavs}
+    for uav_id, at_s in faults.lose_uavs.items():
+        if uav_id not in uav_ids:
+            raise InputError("command line", "--lose-uav", f"no UAV {uav_id!r} in the scenario")
+        if not at_s >= 0.0:
+            raise InputError("command line", "--lose-uav", f"{uav_id}: time must be >= 0, got {at_s}")
+    if len(faults.lose_uavs) >= len(uav_ids):
+        raise InputError("command line", "--lose-uav", "at least one UAV must be left to fly the mission")
+    if faults.kill_station_at_s is not None and not faults.kill_station_at_s >= 0.0:
+        raise InputError("command line", "--kill-station-at", f"must be >= 0, got {faults.kill_station_at_s}")
+    if not faults.restart_after_s >= 0.0:
+        raise InputError("command line", "--restart-after", f"must be >= 0, got {faults.restart_after_s}")
+
+
+def _lose_uav(run: FlyRun, children: ChildGroup, uav_id: str, t_s: float) -> None:
+    """The UAV is lost for good: its link emulator and companion are killed, so the ground
+    station hears nothing more of it and what its companion holds goes down with it."""
+    for child in children.children:
+        if child.name in (f"link-{uav_id}", f"companion-{uav_id}"):
+            child.kill()
+    run.uavs_lost[uav_id] = t_s
+    _log.warning("fault: %s lost for good at %.1f s", uav_id, t_s)
 
 
 def _fly_loop(
-    run: FlyRun, agent: CommonAgent, clock: ScaledWallClock, sim: Child, until_s: float, on_tick: Any
+    run: FlyRun,
+    open_station: Callable[[bool], Station],
+    clock: ScaledWallClock,
+    children: ChildGroup,
+    sim: Child,
+    until_s: float,
+    on_tick: Any,
 ) -> str:
+    faults = run.settings.faults
+    to_lose = {u: run.started_s + at_s for u, at_s in faults.lose_uavs.items()}
+    kill_s = None if faults.kill_station_at_s is None else run.started_s + faults.kill_station_at_s
     while True:
-        t_s = agent.next_tick_s
+        station = run.station
+        assert station is not None  # invariant: fly() opened it
+        t_s = station.agent.next_tick_s
         if t_s > until_s:
             return f"reached {until_s:g} s of mission time"
         clock.sleep_until(t_s)
-        agent.step()
+        for uav_id, at_s in list(to_lose.items()):
+            if t_s >= at_s:
+                _lose_uav(run, children, uav_id, clock.now_s())
+                del to_lose[uav_id]
+        if kill_s is not None and t_s >= kill_s:
+            kill_s = None
+            run.station_crashes.append(clock.now_s())
+            _log.warning("fault: ground station killed at %.1f s", clock.now_s())
+            run.endpoint_stats = station.endpoint_stats()
+            station.crash()
+            clock.sleep_until(run.station_crashes[-1] + faults.restart_after_s)
+            station = open_station(True)
+            run.station, run.agent, run.ledger = station, station.agent, station.ledger
+            if station.recovery is not None:
+                run.recoveries.append(station.recovery)
+            continue
+        station.step()
         if on_tick is not None:
             on_tick(run)
-        if agent.mission_over():
-            abandoned = agent.planner.abandoned
+        if station.agent.mission_over():
+            abandoned = station.agent.planner.abandoned
             return f"mission over, out of reach: {', '.join(abandoned)}" if abandoned else "mission complete"
         if not sim.running:
             return "the simulator stopped"

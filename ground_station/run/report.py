@@ -12,6 +12,8 @@ Layout::
     plots/paths.png           planned and flown paths, nodes, base and area per replan
     plots/battery.png         propulsion energy over mission time, observed and planned
     plots/planner_times.png   planner wall time per deliberation
+    station/state.json        what the ground station must not forget across a crash (its
+                              plans, records, collected nodes, each vehicle's mission CRC)
     ledger.jsonl              the base station's data ledger
     links/<uav>.json          the link emulator's final statistics
     companions/<uav>/         each companion's plan and custody state; <uav>.status.json its
@@ -28,6 +30,7 @@ from collections.abc import Sequence
 from dataclasses import asdict
 from typing import Any
 
+from ground_station.agent.common import CommonAgent
 from ground_station.agent.telemetry import TrackPoint
 from ground_station.run.fly import FlyRun
 from ground_station.run.plots import write_plots
@@ -200,4 +203,27 @@ def build_summary(run: FlyRun) -> dict[str, Any]:
     summary["replans_adopted"] = sum(1 for r in agent.planner.records if r.adopted)
     summary["uplinks"] = [asdict(r) for u in agent.uplinks.values() for r in u.records]
     summary["deliberation_overruns"] = [asdict(o) for o in agent.agent.overruns]
+    summary["station"] = _station_faults(run, agent, delivered)
     return summary
+
+
+def _station_faults(run: FlyRun, agent: CommonAgent, delivered: dict[str, float]) -> dict[str, Any]:
+    """Ground-station crashes and what each restart recovered; UAVs lost (injected, and those
+    the station finds silent at the end) with the data that went down with them: collected by
+    the UAV, never delivered."""
+    silent = agent.fleet.lost_uavs(run.ended_s) if math.isfinite(run.ended_s) else ()
+    lost = {}
+    for uav_id in sorted(set(run.uavs_lost) | set(silent)):
+        tel = agent.telemetry.uavs[uav_id]
+        collected = [n for n, u in agent.fleet.collected_by.items() if u == uav_id]
+        lost[uav_id] = {
+            "lost_s": run.uavs_lost.get(uav_id),
+            "last_fix_s": _finite(tel.t_s),
+            "silent_at_end": uav_id in silent,
+            "data_lost_with_vehicle": [n for n in collected if delivered.get(n, 0.0) <= 0.0],
+        }
+    return {
+        "crashes_s": run.station_crashes,
+        "restarts": [asdict(r) for r in run.recoveries],
+        "uavs_lost": lost,
+    }
