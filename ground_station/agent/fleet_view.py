@@ -43,7 +43,10 @@ class ReplanThresholds:
     ``node_moved_m``: a node is farther than this from where the plan meets it;
     ``behind_s``: a UAV is more than this behind its planned position (distance over the
     planned speed); ``battery_margin_01``: the propulsion battery is below the plan's
-    prediction by more than this fraction of its capacity. A collected node is always an event.
+    prediction by more than this fraction of its capacity; ``missed_s``: a node is still not
+    collected this long after the plan's meeting with it (its UAV cut the corner and passed
+    out of radio range, so the plan, which has it collected by then, no longer holds). A
+    collected node is always an event.
     A UAV behind its plan triggers a replan, but the new plan replaces the current one only
     if it finishes earlier than the current one now can (the autopilot flies waypoints, not
     times, so a retimed copy of the same route would only disturb it).
@@ -52,6 +55,7 @@ class ReplanThresholds:
     node_moved_m: float = 50.0
     behind_s: float = 20.0
     battery_margin_01: float = 0.05
+    missed_s: float = 15.0
 
 
 class EventKind(StrEnum):
@@ -62,6 +66,7 @@ class EventKind(StrEnum):
     BATTERY = "battery"
     COLLECTED = "collected"
     LOST = "lost"
+    MISSED = "missed"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -175,12 +180,13 @@ class FleetView:
                 out.append(uav_id)
         return tuple(out)
 
-    def fleet_state(self, t_s: float) -> FleetState:
-        """The replanning input at ``t_s`` (requires :attr:`ready`)."""
+    def fleet_state(self, t_s: float, *, station_t_s: float | None = None) -> FleetState:
+        """The replanning input at ``t_s`` (requires :attr:`ready`); a UAV is lost as of station
+        time ``station_t_s`` (default ``t_s``)."""
         uavs = []
         delivered = set(self.delivered)
         bits = {n.id: n.data_bits for n in self._scenario.nodes}
-        lost = self.lost_uavs(t_s)
+        lost = self.lost_uavs(t_s if station_t_s is None else station_t_s)
         for uav_id, u in self.uavs.items():
             if u.state is None:
                 raise RuntimeError(f"no position of {uav_id} observed yet")
@@ -218,13 +224,20 @@ class FleetView:
     # --- plan checks --------------------------------------------------------------------------
 
     def events(
-        self, plan: Plan, t_s: float, thresholds: ReplanThresholds, in_force: Mapping[str, bool]
+        self,
+        plan: Plan,
+        t_s: float,
+        thresholds: ReplanThresholds,
+        in_force: Mapping[str, bool],
+        *,
+        station_t_s: float | None = None,
     ) -> list[PlanEvent]:
         """Why ``plan`` is stale at vehicle time ``t_s`` (empty: it still holds). ``in_force[uav]``
-        says whether the UAV flies this plan already (only then can it be behind it); a UAV's
-        position and battery are compared with the plan at the time of its own fix."""
+        says whether the UAV flies this plan already (only then can it be behind it or miss a
+        node); a UAV's position and battery are compared with the plan at the time of its own
+        fix; a UAV is lost as of station time ``station_t_s`` (default ``t_s``)."""
         out: list[PlanEvent] = []
-        lost = self.lost_uavs(t_s)
+        lost = self.lost_uavs(t_s if station_t_s is None else station_t_s)
         for up in plan.uavs:
             u = self.uavs.get(up.uav_id)
             if u is None or u.state is None or not up.path:
@@ -246,7 +259,20 @@ class FleetView:
                         text = f"node {token.target_id} moved {moved_m:.0f} m from where {up.uav_id} meets it"
                         out.append(PlanEvent(kind=EventKind.NODE_MOVED, text=text))
             fix_t_s = u.state.t_s
-            if not in_force.get(up.uav_id, False) or fix_t_s > up.finish_s:
+            if not in_force.get(up.uav_id, False):
+                continue
+            missed = [
+                token.target_id
+                for token in up.tokens
+                if token.predicate is Predicate.AT
+                and token.target_id in self.nodes
+                and token.target_id not in self.collected_by
+                and token.start_s + thresholds.missed_s < fix_t_s
+            ]
+            if missed:
+                text = f"{up.uav_id} passed its meeting with {', '.join(missed)} without collecting it"
+                out.append(PlanEvent(kind=EventKind.MISSED, text=text))
+            if fix_t_s > up.finish_s:
                 continue
             planned, speed_m_s, predicted_j = _planned_at(up, fix_t_s)
             off_m = float(np.linalg.norm(np.asarray(u.state.pos_ned_m[:2]) - planned[:2]))

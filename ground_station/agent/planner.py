@@ -12,7 +12,8 @@ worker thread with a wall-time budget, and its plan is collected ``latency_ticks
 
 Work is due on the replan period and on events (:class:`ReplanThresholds`): a node moved
 away from where the plan meets it, a UAV behind its plan, a battery below the plan's
-prediction, a node collected. A plan made after a moved node or a low battery always replaces
+prediction, a node collected, a node passed without being collected. A plan made after a
+moved node, a low battery or a missed node always replaces
 the current one; any other replaces it only when it changes who flies or what is out of reach,
 or finishes earlier than the current plan now can by ``improvement_s`` when each UAV keeps its
 nodes, and by ``reassign_gain_s`` when a node changes UAV (:func:`worth_adopting`: a UAV a
@@ -43,10 +44,11 @@ PLAN_TIMELINE = "plan"
 BASE_DATA_TIMELINE = "base.data"
 NODES_TIMELINE = "nodes"
 PLAN_PREDICATE = "Plan"
-_FORCING = frozenset({EventKind.NODE_MOVED, EventKind.BATTERY})
+_FORCING = frozenset({EventKind.NODE_MOVED, EventKind.BATTERY, EventKind.MISSED})
 """Events after which the new plan replaces the current one whatever it costs: the current plan
-meets a node where it no longer is, or spends energy the UAV no longer has. After the others
-(a UAV behind, a node collected) the current plan is still flyable, so a new one must be better."""
+meets a node where it no longer is, spends energy the UAV no longer has, or counts on a node
+its UAV has passed without collecting. After the others (a UAV behind, a node collected) the
+current plan is still flyable, so a new one must be better."""
 
 
 def mission_timeline(uav_id: str) -> str:
@@ -231,7 +233,11 @@ class PlannerReactor(Reactor):
         if self.current is not None:
             in_force = {u: self._in_force.get(u) == self.current.plan_id for u in self.fleet.uavs}
             self._stale = self.fleet.events(
-                self.current, self.fleet.vehicle_time_s(), self._settings.thresholds, in_force
+                self.current,
+                self.fleet.vehicle_time_s(),
+                self._settings.thresholds,
+                in_force,
+                station_t_s=self._now_s,
             )
         if self.current is None:
             return True
@@ -249,7 +255,7 @@ class PlannerReactor(Reactor):
         texts = "; ".join(e.text for e in events)
         reason = "initial plan" if self.current is None else (texts or "replan period")
         self._collections, self._stale = [], []
-        problem = with_fleet_state(self._problem0, self.fleet.fleet_state(t_s))
+        problem = with_fleet_state(self._problem0, self.fleet.fleet_state(t_s, station_t_s=started_s))
         if isinstance(self._planner, CombinedPlanner) and self.current is not None:
             # The adopted plan's node order as the fast stage's rejectable goals (thesis 10.6): it
             # is kept unless it has become infeasible, so plans do not swap nodes back and forth.

@@ -180,8 +180,47 @@ def test_lag_is_judged_at_the_vehicles_fix_time(scenario: Scenario) -> None:
             mission_state=3,
         )
     events = fleet.events(plan, fleet.vehicle_time_s(), thresholds, in_force)
-    assert {e.kind for e in events} == {EventKind.BEHIND}
-    assert all(e.delay_s > thresholds.behind_s for e in events)
+    behind = [e for e in events if e.kind is EventKind.BEHIND]
+    assert {e.text.split()[0] for e in behind} == {up.uav_id for up in plan.uavs}, events
+    assert all(e.delay_s > thresholds.behind_s for e in behind)
+
+
+def _fleet_on_plan(scenario: Scenario, plan: Plan, t_s: float, *, east_m: float) -> FleetView:
+    """A fleet view whose UAVs are where ``plan`` puts them at ``t_s``, ``east_m`` to the east,
+    with the battery it predicts (samples at or after ``t_s``)."""
+    fleet = FleetView(scenario, capture_radius_m=50.0)
+    for up in plan.uavs:
+        k = next((i for i, s in enumerate(up.path) if s.t_s >= t_s), len(up.path) - 1)
+        s = up.path[k]
+        pos = (s.pos_ned_m[0], s.pos_ned_m[1] + east_m, s.pos_ned_m[2])
+        fix = _fix(up.uav_id, s.t_s, pos, s.vel_ned_m_s, up.battery_propulsion_j[k])
+        fleet.observe_uav(fix, mode="GUIDED", mission_seq=1, mission_state=3)
+    return fleet
+
+
+def test_a_node_passed_without_collecting_it_makes_the_plan_stale(scenario: Scenario) -> None:
+    """A UAV that passed its first node 60 m off (outside the capture radius) and out of radio
+    contact (no custody report) flies on along its plan: not behind, yet the plan counts on a node
+    it does not hold. At the meeting that is no event; ``missed_s`` after it, a MISSED event;
+    with the node reported collected, none."""
+    plan = _plan_for(scenario)
+    thresholds = ReplanThresholds()
+    in_force = {u.uav_id: True for u in plan.uavs}
+    up = plan.uavs[0]
+    meet = next(t for t in up.tokens if t.target_id == up.visits[0])
+
+    def missed(fleet: FleetView) -> list[str]:
+        events = fleet.events(plan, fleet.vehicle_time_s(), thresholds, in_force)
+        assert not [e for e in events if e.kind is EventKind.BEHIND], events
+        return [e.text for e in events if e.kind is EventKind.MISSED and e.text.startswith(up.uav_id)]
+
+    assert missed(_fleet_on_plan(scenario, plan, meet.start_s, east_m=60.0)) == []
+    late = _fleet_on_plan(scenario, plan, meet.start_s + thresholds.missed_s + 1.0, east_m=60.0)
+    assert late.collected_by == {}
+    texts = missed(late)
+    assert len(texts) == 1 and up.visits[0] in texts[0], texts
+    late.observe_collected(up.uav_id, (up.visits[0],), meet.start_s)
+    assert missed(late) == []
 
 
 def _two_uav_plan(visits: Mapping[str, tuple[str, ...]], finish_s: float) -> Plan:
