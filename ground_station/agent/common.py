@@ -89,6 +89,9 @@ class CommonAgent:
                 budget_wall_s=settings.planner_budget_wall_s,
                 latency_ticks=settings.planner_latency_ticks,
                 thresholds=settings.thresholds,
+                # the plan starts when it is about on the vehicles: planned, uploaded, taken over
+                start_lead_s=(settings.planner_latency_ticks + settings.uplink_latency_ticks + 1)
+                * settings.period_s,
             ),
             self.fleet,
         )

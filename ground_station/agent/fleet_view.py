@@ -274,7 +274,7 @@ class FleetView:
                 out.append(PlanEvent(kind=EventKind.MISSED, text=text))
             if fix_t_s > up.finish_s:
                 continue
-            planned, speed_m_s, predicted_j = _planned_at(up, fix_t_s)
+            planned, speed_m_s, predicted_j = planned_at(up, fix_t_s)
             off_m = float(np.linalg.norm(np.asarray(u.state.pos_ned_m[:2]) - planned[:2]))
             if speed_m_s > 1.0 and off_m / speed_m_s > thresholds.behind_s:
                 text = f"{up.uav_id} is {off_m / speed_m_s:.0f} s off its planned position"
@@ -289,7 +289,7 @@ class FleetView:
         return out
 
 
-def _planned_at(up: UavPlan, t_s: float) -> tuple[np.ndarray, float, float]:
+def planned_at(up: UavPlan, t_s: float) -> tuple[np.ndarray, float, float]:
     """Planned position, planned ground speed and predicted propulsion energy at ``t_s``."""
     times = [s.t_s for s in up.path]
     k = max(0, min(len(times) - 1, bisect.bisect_right(times, t_s) - 1))

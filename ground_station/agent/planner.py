@@ -25,17 +25,20 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from ground_station.agent.fleet_view import EventKind, FleetView, PlanEvent, ReplanThresholds
+import numpy as np
+
+from ground_station.agent.fleet_view import EventKind, FleetView, PlanEvent, ReplanThresholds, planned_at
 from ground_station.planning.combined import CombinedPlanner
 from ground_station.planning.fast import FastPlanner
 from ground_station.planning.feasibility import InfeasibleMission
 from ground_station.planning.milp import MilpPlanner, NoPlanFound
 from ground_station.planning.problem import PlanningProblem, problem_from_scenario, with_fleet_state
 from protocol.errors import InputError
-from protocol.fleet import NodeState, UavState
+from protocol.fleet import FleetState, NodeState, UavState
 from protocol.plan import Plan, plan_from_json, plan_to_json
 from protocol.scenario import Scenario
 from protocol.trex import Interval, Reactor, Token
@@ -86,7 +89,9 @@ def make_planner(method: str) -> _Planner:
 class PlannerSettings:
     """How the reactor plans: method, replan period and per-deliberation wall budget.
 
-    ``latency_ticks`` is when the result is collected; ``min_event_gap_s`` keeps events
+    ``latency_ticks`` is when the result is collected; ``start_lead_s`` is how long after the
+    snapshot (vehicle time) the plan starts, about when it is on the vehicles: each UAV starts
+    it where it will be then (:func:`fleet_at_start`); ``min_event_gap_s`` keeps events
     from replanning faster than a plan can reach the UAVs; ``improvement_s`` and
     ``reassign_gain_s`` are the gains a plan must bring to replace the current one
     (:func:`worth_adopting`).
@@ -97,6 +102,7 @@ class PlannerSettings:
     budget_wall_s: float
     latency_ticks: int
     thresholds: ReplanThresholds = field(default_factory=ReplanThresholds)
+    start_lead_s: float = 0.0
     improvement_s: float = 5.0
     reassign_gain_s: float = 20.0
     min_event_gap_s: float = 5.0
@@ -231,7 +237,7 @@ class PlannerReactor(Reactor):
         ]
         self._stale = []
         if self.current is not None:
-            in_force = {u: self._in_force.get(u) == self.current.plan_id for u in self.fleet.uavs}
+            in_force = self._flying_current()
             self._stale = self.fleet.events(
                 self.current,
                 self.fleet.vehicle_time_s(),
@@ -247,15 +253,23 @@ class PlannerReactor(Reactor):
             return True
         return self._now_s >= self._last_start_s + self._settings.replan_period_s
 
+    def _flying_current(self) -> dict[str, bool]:
+        """Per UAV whether the vehicle holds the current plan (its upload was confirmed)."""
+        plan_id = None if self.current is None else self.current.plan_id
+        return {u: plan_id is not None and self._in_force.get(u) == plan_id for u in self.fleet.uavs}
+
     def snapshot(self, tick: int) -> _Snapshot:
         started_s = self._last_start_s = self.time_of(tick)
-        t_s = self.fleet.vehicle_time_s()  # the plan starts at the vehicles' time of the snapshot
+        t_s = self.fleet.vehicle_time_s() + self._settings.start_lead_s  # on the vehicles' clock
         events = self._collections + self._stale
         event = any(e.kind in _FORCING for e in events) and self.current is not None
         texts = "; ".join(e.text for e in events)
         reason = "initial plan" if self.current is None else (texts or "replan period")
         self._collections, self._stale = [], []
-        problem = with_fleet_state(self._problem0, self.fleet.fleet_state(t_s, station_t_s=started_s))
+        state = fleet_at_start(
+            self.fleet.fleet_state(t_s, station_t_s=started_s), self.current, self._flying_current()
+        )
+        problem = with_fleet_state(self._problem0, state)
         if isinstance(self._planner, CombinedPlanner) and self.current is not None:
             # The adopted plan's node order as the fast stage's rejectable goals (thesis 10.6): it
             # is kept unless it has become infeasible, so plans do not swap nodes back and forth.
@@ -413,6 +427,26 @@ def worth_adopting(
 def _assignment(plan: Plan, collected: frozenset[str]) -> dict[str, frozenset[str]]:
     """Per UAV the nodes the plan has it visit that are not collected yet."""
     return {u.uav_id: frozenset(u.visits) - collected for u in plan.uavs}
+
+
+def fleet_at_start(state: FleetState, current: Plan | None, in_force: Mapping[str, bool]) -> FleetState:
+    """The fleet as it will be at ``state.t_s``, the start of the next plan (a little after the
+    latest fixes: the plan is on the vehicles only then, and meanwhile they fly on).
+
+    A UAV flying ``current`` moves as that plan does from its fix to the start (its offset from
+    the plan kept); any other (loitering, before the first plan) is taken to stay where it is,
+    which a loiter circle about does. Planning from where the UAV was at the fix instead puts
+    it behind the new plan from the start by the whole planning and upload time."""
+    flying = {} if current is None else {up.uav_id: up for up in current.uavs if in_force.get(up.uav_id)}
+    uavs = []
+    for u in state.uavs:
+        pos = np.asarray(u.pos_ned_m, dtype=float)
+        up = flying.get(u.uav_id)
+        if up is not None and up.path and u.t_s < state.t_s:
+            pos = pos + planned_at(up, state.t_s)[0] - planned_at(up, u.t_s)[0]
+        p = (float(pos[0]), float(pos[1]), float(pos[2]))
+        uavs.append(dataclasses.replace(u, t_s=state.t_s, pos_ned_m=p))
+    return dataclasses.replace(state, uavs=tuple(uavs))
 
 
 def _finish_s(plan: Plan) -> float:

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from ground_station.agent.fleet_view import EventKind, FleetView, ReplanThresholds
+from ground_station.agent.fleet_view import EventKind, FleetView, ReplanThresholds, planned_at
 from ground_station.agent.link import TlogWriter, UavLink
-from ground_station.agent.planner import worth_adopting
+from ground_station.agent.planner import fleet_at_start, worth_adopting
 from ground_station.agent.telemetry import TelemetryReactor, state_timeline
 from ground_station.planning.fast import FastPlanner
 from ground_station.planning.problem import problem_from_scenario, with_fleet_state
@@ -340,3 +340,20 @@ class _Feeder(Reactor):
         for token in self.queue:
             self.post_observation(token)
         self.queue = []
+
+
+def test_the_next_plan_starts_where_each_uav_will_be_when_it_is_on_board(scenario: Scenario) -> None:
+    """Planning starts 8 s after the latest fixes, when the plan will be on the vehicles: a UAV that
+    flies the current plan (30 m off it) starts 8 s further along that plan, still 30 m off; a UAV
+    that flies no plan yet (loitering) starts where it is."""
+    plan = _plan_for(scenario)
+    fleet = _fleet_on_plan(scenario, plan, 40.0, east_m=30.0)
+    fix_s = fleet.vehicle_time_s()
+    start = fleet_at_start(fleet.fleet_state(fix_s + 8.0), plan, {"uav1": True, "uav2": False})
+    by_id = {u.uav_id: u for u in start.uavs}
+    assert all(u.t_s == fix_s + 8.0 for u in start.uavs)
+    flying = by_id["uav1"]
+    ahead = planned_at(plan.uav("uav1"), fix_s + 8.0)[0]
+    assert math.dist(flying.pos_ned_m, (ahead[0], ahead[1] + 30.0, ahead[2])) < 1e-6
+    loitering = fleet.uavs["uav2"].state
+    assert loitering is not None and by_id["uav2"].pos_ned_m == loitering.pos_ned_m
