@@ -17,8 +17,10 @@ autopilot, checks it against the summary and flies it timed, in GUIDED), and swi
 vehicle to AUTO if it is in neither. A vehicle in GUIDED is the companion's: it takes the new
 mission itself once verified, flying the old one until then, so the ground station leaves the
 mode alone (handing it to AUTO would have the autopilot fly the mission untimed until the
-companion takes it back, and a late AUTO would leave it there); only if the companion has not
-confirmed the plan within ``COMPANION_TAKEOVER_S`` does the vehicle get AUTO. A transfer
+companion takes it back, and a late AUTO would leave it there). A companion that has not
+confirmed the plan half ``COMPANION_TAKEOVER_S`` later gets its timing again (a lost
+AMPE_WAYPOINT_TIME makes it refuse the plan); one that has not confirmed it after
+``COMPANION_TAKEOVER_S`` loses the vehicle to AUTO. A transfer
 that fails leaves the vehicle on its previous mission (the
 mission protocol commits only a complete transfer) and nothing else is sent; the plan is
 tried again at the next tick, up to ``max_attempts``. The outcome of every attempt is
@@ -116,10 +118,20 @@ class _Job:
     vehicle_t_s: float = math.nan  # the vehicle's time at started_s (plans are timed on it)
     retire: bool = False  # the plan leaves this UAV out: send it home
     hand_back: bool = False  # the companion did not take the plan over: AUTO
+    resend_timing: bool = False  # the companion has not confirmed the plan yet: its timing again
     attempt: int = 1
     waypoints: tuple[TimedWaypoint, ...] = ()  # what the mission flies (the compact path sends these)
     home_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     method: str = "unknown"  # the planner that made the plan (for AMPE_PLAN_SUMMARY)
+
+
+@dataclass(frozen=True, kw_only=True)
+class _Takeover:
+    """A plan uploaded while the vehicle is in GUIDED, not yet confirmed by the companion."""
+
+    upload: _Job  # the upload (its timing goes again once)
+    due_s: float  # mission time of the next step: the timing again, then AUTO
+    resent: bool = False
 
 
 class UplinkReactor(Reactor):
@@ -194,7 +206,8 @@ class UplinkReactor(Reactor):
         self._pending: Plan | None = None
         self._attempts = 0
         self._companion_plan_id = -1  # the latest plan the companion confirmed
-        self._takeover: tuple[int, float] | None = None  # (plan id, mission time) it must by
+        self._takeover: _Takeover | None = None
+        self._upload: _Job | None = None  # the latest upload started
         self._mode = "?"
         self.records: list[UplinkRecord] = []
         self.missions: dict[int, tuple[MissionItem, ...]] = {}  # plan id -> items confirmed on the vehicle
@@ -219,7 +232,7 @@ class UplinkReactor(Reactor):
             confirmed = token.params.get("companion_plan_id", -1)
             if isinstance(confirmed, int | float):
                 self._companion_plan_id = int(confirmed)
-            if self._takeover is not None and self._companion_plan_id == self._takeover[0]:
+            if self._takeover is not None and self._companion_plan_id == self._takeover.upload.plan_id:
                 self._takeover = None
 
     def synchronize(self, tick: int) -> None:
@@ -230,15 +243,20 @@ class UplinkReactor(Reactor):
 
     def has_work(self) -> bool:
         return self._pending is not None or (
-            self._takeover is not None and self._now_s() >= self._takeover[1]
+            self._takeover is not None and self._now_s() >= self._takeover.due_s
         )
 
     def snapshot(self, tick: int) -> _Job | None:
         plan = self._pending
         if plan is None and self._takeover is not None:
-            plan_id, self._takeover = self._takeover[0], None
+            takeover = self._takeover
+            if not takeover.resent:
+                due_s = self._now_s() + COMPANION_TAKEOVER_S / 2
+                self._takeover = replace(takeover, resent=True, due_s=due_s)
+                return replace(takeover.upload, resend_timing=True)
+            self._takeover = None
             return _Job(
-                plan_id=plan_id,
+                plan_id=takeover.upload.plan_id,
                 conversion=None,
                 started_s=self.time_of(tick),
                 mode=self._mode,
@@ -292,7 +310,7 @@ class UplinkReactor(Reactor):
             home_ned_m=(home[0], home[1], home[2]),
             acceptance_radius_m=self._acceptance_radius_m,
         )
-        return _Job(
+        self._upload = _Job(
             plan_id=plan.plan_id,
             conversion=conversion,
             started_s=self.time_of(tick),
@@ -304,6 +322,7 @@ class UplinkReactor(Reactor):
             waypoints=tuple(ahead),
             home_ned_m=(home[0], home[1], home[2]),
         )
+        return self._upload
 
     def _vehicle_now_s(self, tick: int) -> float:
         """The vehicle's time now, the clock its plan is timed on: its latest fix (the agent's
@@ -333,6 +352,10 @@ class UplinkReactor(Reactor):
                 detail=f"left out of plan {job.plan_id}: return to launch",
                 visits=(),
             )
+        if job.resend_timing:
+            if job.conversion is not None:
+                self._send_timing(job.plan_id, job.conversion, job.method)
+            return None
         if job.hand_back:
             if job.mode != "GUIDED":
                 return None  # out of GUIDED already: the companion handed the vehicle back itself
@@ -525,8 +548,9 @@ class UplinkReactor(Reactor):
             return
         self.records.append(record)
         t_s = self.time_of(tick)
-        if record.companion_takeover and record.result == str(MissionResult.SUCCESS):
-            self._takeover = (record.plan_id, self._now_s() + COMPANION_TAKEOVER_S)
+        upload = self._upload
+        if record.companion_takeover and record.result == str(MissionResult.SUCCESS) and upload is not None:
+            self._takeover = _Takeover(upload=upload, due_s=self._now_s() + COMPANION_TAKEOVER_S / 2)
         if record.result == str(MissionResult.SUCCESS):
             if self._pending is not None and self._pending.plan_id == record.plan_id:
                 self._pending = None

@@ -263,7 +263,8 @@ def test_upload_in_guided_leaves_the_vehicle_to_its_companion(scenario: Scenario
     """Over real UDP to the emulated autopilot (its offboard timeout off), flying GUIDED as under a
     companion: a new plan is uploaded and verified but the mode stays GUIDED (AUTO would have the
     autopilot fly the mission untimed until the companion takes it back); no companion confirms
-    the plan, so COMPANION_TAKEOVER_S later the vehicle is handed to AUTO, its mission."""
+    the plan, so half COMPANION_TAKEOVER_S later its timing goes again, and COMPANION_TAKEOVER_S
+    later the vehicle is handed to AUTO, its mission."""
     from ground_station.agent.uplink import COMPANION_TAKEOVER_S, UplinkReactor
     from ground_station.planning.fast import FastPlanner
     from protocol.mavlink.modes import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PlaneMode
@@ -315,11 +316,16 @@ def test_upload_in_guided_leaves_the_vehicle_to_its_companion(scenario: Scenario
             record = uplink.records[-1]
             assert (record.result, record.operation, record.companion_takeover) == ("success", "upload", True)
             assert vehicles[0].mode == PlaneMode.GUIDED and uplink.client.vehicle_mission is not None
-            clock.advance(COMPANION_TAKEOVER_S - 2.0)
+            sent = link.endpoint.stats().frames_sent
+            clock.advance(COMPANION_TAKEOVER_S / 2)  # half-way: the timing goes again
             agent.step()
             agent.step()
+            upload = uplink._upload
+            assert upload is not None and upload.conversion is not None
+            timing_frames = len(upload.conversion.waypoint_times) + 1  # the times and the summary
+            assert link.endpoint.stats().frames_sent - sent == 2 + timing_frames  # and 2 heartbeats
             assert len(uplink.records) == 1 and vehicles[0].mode == PlaneMode.GUIDED  # still the companion's
-            clock.advance(3.0)
+            clock.advance(COMPANION_TAKEOVER_S / 2)
             agent.step()  # the hand-back is dispatched
             agent.step()  # and collected
             back = uplink.records[-1]
