@@ -61,6 +61,7 @@ from ground_station.agent.common import CommonAgent, CommonAgentSettings
 from ground_station.ledger import DataLedger
 from ground_station.run.children import Child, ChildError, ChildGroup
 from ground_station.run.clock import ScaledWallClock
+from ground_station.run.custody import node_custody_from_events
 from ground_station.run.link_control import LinkControlError, link_stats, scale_to_mission_time
 from ground_station.run.station import Recovery, Station, StationError, StationWiring
 from protocol.bus import ZenohBus, ZenohSettings
@@ -132,6 +133,7 @@ class FlyRun:
     station_crashes: list[float] = field(default_factory=list)  # mission times the station was killed
     recoveries: list[Recovery] = field(default_factory=list)  # what each restart recovered
     uavs_lost: dict[str, float] = field(default_factory=dict)  # UAV -> mission time it was lost
+    node_custody: dict[str, Any] | None = None  # each node's custody, as ampe-sim said at its end
 
 
 def default_run_dir(scenario_path: Path, root: Path = Path("runs")) -> Path:
@@ -217,6 +219,7 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
         raise InputError(
             "command line", "--real-time-factor", f"must be > 0, got {settings.real_time_factor}"
         )
+    _check_faults(scenario, settings.faults)
     out = settings.out_dir
     out.mkdir(parents=True, exist_ok=True)
     run = FlyRun(scenario=scenario, scenario_path=scenario_path, settings=settings)
@@ -225,7 +228,6 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
     root = logging.getLogger()
     root.addHandler(handler)
     root.setLevel(logging.INFO)
-    _check_faults(scenario, settings.faults)
     children = ChildGroup()
     bus: ZenohBus | None = None
     clock: ScaledWallClock | None = None
@@ -354,6 +356,8 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
                 run.station.close()
             children.stop_all()
             run.companions = _companion_outcomes(children, out, scenario.companion.controller)
+            sim_events = next((c.events for c in children.children if c.name == "sim"), [])
+            run.node_custody = node_custody_from_events(sim_events)
             if bus is not None:
                 bus.close()
             run.wall_s = time.monotonic() - wall0

@@ -32,6 +32,7 @@ from typing import Any
 
 from ground_station.agent.common import CommonAgent
 from ground_station.agent.telemetry import TrackPoint
+from ground_station.run.custody import custody_accounting
 from ground_station.run.fly import FlyRun
 from ground_station.run.plots import write_plots
 from protocol.mission import MAV_CMD_NAV_WAYPOINT, write_qgc_plan, write_wpl
@@ -204,6 +205,11 @@ def build_summary(run: FlyRun) -> dict[str, Any]:
     summary["uplinks"] = [asdict(r) for u in agent.uplinks.values() for r in u.records]
     summary["deliberation_overruns"] = [asdict(o) for o in agent.agent.overruns]
     summary["station"] = _station_faults(run, agent, delivered)
+    summary["custody"] = custody_accounting(
+        run.node_custody,
+        {uav_id: c.get("status") for uav_id, c in run.companions.items()},
+        ledger.delivered_ids() if ledger is not None else (),
+    )
     return summary
 
 
