@@ -18,9 +18,10 @@ vehicle to AUTO if it is in neither. A vehicle in GUIDED is the companion's: it 
 mission itself once verified, flying the old one until then, so the ground station leaves the
 mode alone (handing it to AUTO would have the autopilot fly the mission untimed until the
 companion takes it back, and a late AUTO would leave it there). A companion that has not
-confirmed the plan half ``COMPANION_TAKEOVER_S`` later gets its timing again (a lost
-AMPE_WAYPOINT_TIME makes it refuse the plan); one that has not confirmed it after
-``COMPANION_TAKEOVER_S`` loses the vehicle to AUTO. A transfer
+confirmed the plan half ``COMPANION_TAKEOVER_S`` later gets its timing again, whatever the
+mode (a lost AMPE_WAYPOINT_TIME makes it refuse the plan, a lost summary leaves it unaware
+of it); one in GUIDED that has not confirmed it after ``COMPANION_TAKEOVER_S`` loses the
+vehicle to AUTO. A transfer
 that fails leaves the vehicle on its previous mission (the
 mission protocol commits only a complete transfer) and nothing else is sent; the plan is
 tried again at the next tick, up to ``max_attempts``. The outcome of every attempt is
@@ -102,7 +103,7 @@ class UplinkRecord:
     retransmissions: int
     detail: str
     visits: tuple[str, ...] = ()
-    companion_takeover: bool = False  # uploaded in GUIDED: the companion is to take it over
+    companion_takeover: bool = False  # timing sent: the companion is to confirm and fly the plan
     bytes_sent: int = 0  # compact path: every frame the ground station put on the link
     transfer_s: float | None = None  # mission seconds to the end of the transfer (before verifying)
     vehicle_plan_id: int | None = None  # the id the plan went under (compact path: per attempt)
@@ -127,7 +128,7 @@ class _Job:
 
 @dataclass(frozen=True, kw_only=True)
 class _Takeover:
-    """A plan uploaded while the vehicle is in GUIDED, not yet confirmed by the companion."""
+    """A plan uploaded with its timing, not yet confirmed by the companion."""
 
     upload: _Job  # the upload (its timing goes again once)
     due_s: float  # mission time of the next step: the timing again, then AUTO
@@ -427,7 +428,7 @@ class UplinkReactor(Reactor):
             visits=job.visits,
             transfer_s=self._mission_s(report.transfer_s),
             vehicle_plan_id=job.plan_id,
-            companion_takeover=report.ok and job.mode == "GUIDED",
+            companion_takeover=report.ok,
         )
 
     def _upload_compact(self, job: _Job, compact: CompactPlanUplink) -> UplinkRecord:
