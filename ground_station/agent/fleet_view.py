@@ -47,19 +47,19 @@ class ReplanThresholds:
     collected this long after the plan's meeting with it (its UAV cut the corner and passed
     out of radio range, so the plan, which has it collected by then, no longer holds). A
     collected node is always an event.
-    A UAV behind its plan triggers a replan, but the new plan replaces the current one only
-    if it finishes earlier than the current one now can (the autopilot flies waypoints, not
-    times, so a retimed copy of the same route would only disturb it).
+    A UAV behind its plan triggers a replan; the new plan replaces the current one if it keeps
+    every route (retimed from where the UAVs are: the companions fly the plan's times) or is
+    enough better (:func:`ground_station.agent.planner.worth_adopting`).
     """
 
     node_moved_m: float = 50.0
-    behind_s: float = 20.0
+    behind_s: float = 10.0
     battery_margin_01: float = 0.05
     missed_s: float = 15.0
 
 
 class EventKind(StrEnum):
-    """Why a plan went stale; a ``BEHIND`` plan is replaced only by a plan that changes assignments."""
+    """Why a plan went stale (see :class:`ReplanThresholds`)."""
 
     NODE_MOVED = "node_moved"
     BEHIND = "behind"

@@ -17,7 +17,8 @@ moved node, a low battery or a missed node always replaces
 the current one; any other replaces it only when it changes who flies or what is out of reach,
 or finishes earlier than the current plan now can by ``improvement_s`` when each UAV keeps its
 nodes, and by ``reassign_gain_s`` when a node changes UAV (:func:`worth_adopting`: a UAV a
-little behind its plan does not hand its nodes back and forth).
+little behind its plan does not hand its nodes back and forth); after a UAV fell behind, a plan
+that keeps every UAV's route is adopted as it is, retimed from where the UAVs are.
 """
 
 from __future__ import annotations
@@ -136,6 +137,7 @@ class _Snapshot:
     plan_t0_s: float  # the vehicles' time the plan starts at (behind started_s if they lag)
     event: bool
     delay_s: float
+    behind: bool = False  # a UAV was behind its plan
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -279,7 +281,13 @@ class PlannerReactor(Reactor):
             }
         delay_s = max((e.delay_s for e in events), default=0.0)
         return _Snapshot(
-            problem=problem, reason=reason, started_s=started_s, plan_t0_s=t_s, event=event, delay_s=delay_s
+            problem=problem,
+            reason=reason,
+            started_s=started_s,
+            plan_t0_s=t_s,
+            event=event,
+            delay_s=delay_s,
+            behind=any(e.kind is EventKind.BEHIND for e in events),
         )
 
     def deliberate(self, tick: int, snapshot: Any) -> _Outcome:
@@ -399,6 +407,7 @@ class PlannerReactor(Reactor):
             collected=frozenset(self.fleet.collected_by),
             improvement_s=self._settings.improvement_s,
             reassign_gain_s=self._settings.reassign_gain_s,
+            retime=snap.behind,
         )
 
 
@@ -410,23 +419,31 @@ def worth_adopting(
     collected: frozenset[str],
     improvement_s: float,
     reassign_gain_s: float,
+    retime: bool = False,
 ) -> bool:
-    """Whether ``new`` finishes enough earlier than ``current`` now can (its planned finish plus
-    ``delay_s``, how far the UAVs have fallen behind it) to replace it.
+    """Whether ``new`` should replace ``current``.
 
-    Enough is ``improvement_s`` when every UAV keeps the nodes it has still to visit (a new
-    order or timing), and ``reassign_gain_s`` when a node moves to another UAV: a handed-over
-    node throws away the approach already flown, and the gain is judged from a delay that
-    a corner cut or a gust makes noisy, so a small gain would swap nodes back and forth.
+    A plan that moves a node to another UAV must finish ``reassign_gain_s`` earlier than
+    ``current`` now can (its planned finish plus ``delay_s``, how far the UAVs have fallen
+    behind it): a handed-over node throws away the approach already flown, and the gain is
+    judged from a delay that a corner cut or a gust makes noisy, so a small gain would swap
+    nodes back and forth. With ``retime`` (a UAV fell behind) a plan that keeps every UAV's
+    route is taken as it is: the companions fly the plan's times, and a UAV left behind them
+    cuts corners to catch up, out of radio range of the node at the corner. Any other plan (a
+    new order) must finish ``improvement_s`` earlier.
     """
     gain_s = _finish_s(current) + delay_s - _finish_s(new)
-    reassigned = _assignment(new, collected) != _assignment(current, collected)
-    return gain_s > (reassign_gain_s if reassigned else improvement_s)
+    if _routes(new, collected, ordered=False) != _routes(current, collected, ordered=False):
+        return gain_s > reassign_gain_s
+    if retime and _routes(new, collected, ordered=True) == _routes(current, collected, ordered=True):
+        return True
+    return gain_s > improvement_s
 
 
-def _assignment(plan: Plan, collected: frozenset[str]) -> dict[str, frozenset[str]]:
-    """Per UAV the nodes the plan has it visit that are not collected yet."""
-    return {u.uav_id: frozenset(u.visits) - collected for u in plan.uavs}
+def _routes(plan: Plan, collected: frozenset[str], *, ordered: bool) -> dict[str, object]:
+    """Per UAV the nodes the plan has it visit that are not collected yet, in order or as a set."""
+    left = {u.uav_id: tuple(v for v in u.visits if v not in collected) for u in plan.uavs}
+    return {uav_id: nodes if ordered else frozenset(nodes) for uav_id, nodes in left.items()}
 
 
 def fleet_at_start(state: FleetState, current: Plan | None, in_force: Mapping[str, bool]) -> FleetState:

@@ -244,19 +244,43 @@ def test_a_node_changes_uav_only_for_a_real_gain() -> None:
     """uav2 is 12 s behind a plan that finishes at 219 s. A replan that hands n4 to uav1 and finishes
     at 220 s (11 s earlier than the current plan now can) is not adopted; the same hand-over at
     205 s (26 s earlier) is; a new order of each UAV's own nodes needs only 5 s; nodes already
-    collected do not count as reassigned."""
+    collected do not count as reassigned. After a BEHIND event (``retime``) the same routes
+    retimed are adopted whatever their finish; a new order or a hand-over are not, for less."""
     current = _two_uav_plan({"uav1": ("n1", "n3"), "uav2": ("n4", "n2")}, 219.0)
+
+    def adopt(
+        visits: Mapping[str, tuple[str, ...]],
+        finish_s: float,
+        *,
+        collected: frozenset[str] = frozenset(),
+        retime: bool = False,
+    ) -> bool:
+        new = _two_uav_plan(visits, finish_s)
+        return worth_adopting(
+            current,
+            new,
+            delay_s=12.0,
+            collected=collected,
+            improvement_s=5.0,
+            reassign_gain_s=20.0,
+            retime=retime,
+        )
+
     handover = {"uav1": ("n1", "n3", "n4"), "uav2": ("n2",)}
-    policy = {"delay_s": 12.0, "improvement_s": 5.0, "reassign_gain_s": 20.0}
-    none: frozenset[str] = frozenset()
-    assert not worth_adopting(current, _two_uav_plan(handover, 220.0), collected=none, **policy)
-    assert worth_adopting(current, _two_uav_plan(handover, 205.0), collected=none, **policy)
+    assert not adopt(handover, 220.0)
+    assert adopt(handover, 205.0)
     reorder = {"uav1": ("n3", "n1"), "uav2": ("n2", "n4")}
-    assert worth_adopting(current, _two_uav_plan(reorder, 220.0), collected=none, **policy)
-    assert not worth_adopting(current, _two_uav_plan(reorder, 228.0), collected=none, **policy)
+    assert adopt(reorder, 220.0)
+    assert not adopt(reorder, 228.0)
     # n1 collected by uav1: a plan without it keeps the assignment of what is left
-    left = {"uav1": ("n3",), "uav2": ("n4", "n2")}
-    assert worth_adopting(current, _two_uav_plan(left, 220.0), collected=frozenset({"n1"}), **policy)
+    assert adopt({"uav1": ("n3",), "uav2": ("n4", "n2")}, 220.0, collected=frozenset({"n1"}))
+    # a UAV fell behind: the same routes retimed (finishing no earlier) replace the current plan,
+    # a new order or a hand-over still needs its gain
+    same = {"uav1": ("n1", "n3"), "uav2": ("n4", "n2")}
+    assert not adopt(same, 235.0)
+    assert adopt(same, 235.0, retime=True)
+    assert not adopt(reorder, 228.0, retime=True)
+    assert not adopt(handover, 220.0, retime=True)
 
 
 def test_upload_in_guided_leaves_the_vehicle_to_its_companion(scenario: Scenario) -> None:
