@@ -2,16 +2,19 @@
 
 Cases: the thesis mission (2-D, 3-D, and with data flow as in 8.2: UAV 1 buffers two
 messages) and the generated 3 UAV / 6 node, 5 / 20 and 10 / 50 scenarios. For each planner:
-time to the first plan, to its best plan, to within 1 % of the monolithic MILP's objective
-(its proven optimum when it closes the gap, ``reference_proven_optimal``; else its best plan
-in the same run), makespan,
-objective, gap and the independent validator's verdict. The monolithic MILP runs cold (no
-warm start) as the thesis did, in the same run, as the baseline. The fast planner's row also
-has the median and 99th percentile of its planning time over repeated runs, each on a fresh
-copy of the problem (nothing cached, as for a replan), and every row the machine's 1-minute
-load average when it was measured (the machine is shared).
+time to the first plan, to its best plan, to within 1 % of the reference (the best objective
+any planner reaches in this run), to within 1 % of the best proven lower bound (then within
+1 % of the optimum, proven), makespan, objective, gap and the independent validator's
+verdict. The lower bound is the best of the monolithic MILP's dual bound, the decomposition
+bound (:mod:`ground_station.planning.optimality`, its own ``decomposition`` row where it
+applies) and the combined planner's; ``reference_proven_optimal`` when the reference meets
+it. The monolithic MILP runs cold (no warm start) as the thesis did, in the same run, as
+the baseline. The fast planner's row also has the median and 99th percentile of its
+planning time over repeated runs, each on a fresh copy of the problem (nothing cached, as
+for a replan), and every row the machine's 1-minute load average when it was measured (the
+machine is shared).
 
-    python benchmarks/planner.py --quick          # < 2 min
+    python benchmarks/planner.py --quick          # < 3 min
     python benchmarks/planner.py                  # full: 10 min MILP baselines
     python benchmarks/planner.py --cases thesis_dataflow_2d --mono-s 600 --comb-s 120
 """
@@ -21,6 +24,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import statistics
 import time
@@ -42,6 +46,8 @@ from ground_station.planning import (
     validate_plan,
     with_params,
 )
+from ground_station.planning.optimality import BoundNotApplicable, decomposition_bound
+from ground_station.planning.schedule import schedule_to_plan
 from protocol.plan import Plan
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -55,6 +61,7 @@ class Case:
     comb_s: float
     mono_s: float  # 0: no monolithic baseline (model too large to build and solve usefully)
     long_comb_s: float = 0.0  # >0: also a long combined run, the "best any planner finds"
+    bound_s: float = 0.0  # >0: also the decomposition bound, stopped after this long
 
 
 def cases(quick: bool, mono_s: float | None, comb_s: float | None) -> list[Case]:
@@ -65,7 +72,7 @@ def cases(quick: bool, mono_s: float | None, comb_s: float | None) -> list[Case]
     c_small = comb_s if comb_s is not None else (4.0 if quick else 5.0)
     c_df = comb_s if comb_s is not None else (4.0 if quick else 120.0)
     out = [
-        Case(name="thesis_2d", problem=thesis, comb_s=c_small, mono_s=m_small),
+        Case(name="thesis_2d", problem=thesis, comb_s=c_small, mono_s=m_small, bound_s=600.0),
         Case(name="thesis_3d", problem=with_params(thesis, three_d=True), comb_s=c_small, mono_s=m_small),
         Case(name="thesis_dataflow_2d", problem=dataflow, comb_s=c_df, mono_s=m_small),
         Case(
@@ -105,9 +112,23 @@ class Trace:
         return on
 
 
-def run(method: str, case: Case, time_limit_s: float) -> tuple[Trace, Plan | None, str]:
+def run(method: str, case: Case, time_limit_s: float) -> tuple[Trace, Plan | None, str, float | None]:
+    """One planner run: its improvements, final plan (None: none), note and proven lower bound."""
     trace = Trace(t0=time.perf_counter(), events=[])
     try:
+        if method == "decomposition":
+            got = decomposition_bound(case.problem, deadline=time.perf_counter() + time_limit_s)
+            if got.schedule is None:
+                return trace, None, "no valid combination met", got.lower_bound
+            plan = schedule_to_plan(
+                case.problem,
+                got.schedule,
+                method="decomposition",
+                gap=got.gap,
+                solve_time_s=got.solve_time_s,
+            )
+            trace.events.append((time.perf_counter() - trace.t0, plan))
+            return trace, plan, f"{got.leaves} leaf LPs", got.lower_bound
         if method == "fast":
             plan = FastPlanner().plan(case.problem, time_limit_s=0.1, on_improvement=trace.hook())
         elif method.startswith("combined"):
@@ -117,9 +138,14 @@ def run(method: str, case: Case, time_limit_s: float) -> tuple[Trace, Plan | Non
         else:
             plan = MilpPlanner().plan(case.problem, time_limit_s=time_limit_s, on_improvement=trace.hook())
         trace.events.append((time.perf_counter() - trace.t0, plan))
-        return trace, plan, ""
-    except (InfeasibleMission, NoPlanFound) as exc:
-        return trace, None, str(exc)
+        bound = (
+            plan.objective_total * (1.0 - plan.gap)
+            if plan.gap is not None and math.isfinite(plan.gap)
+            else None
+        )
+        return trace, plan, "", bound
+    except (InfeasibleMission, NoPlanFound, BoundNotApplicable, TimeoutError) as exc:
+        return trace, None, str(exc) or type(exc).__name__, None
 
 
 def fast_times_ms(case: Case, reps: int) -> list[float]:
@@ -134,17 +160,33 @@ def fast_times_ms(case: Case, reps: int) -> list[float]:
 
 
 def row(
-    case: Case, method: str, trace: Trace, plan: Plan | None, note: str, reference: float | None, proven: bool
+    case: Case,
+    method: str,
+    trace: Trace,
+    plan: Plan | None,
+    note: str,
+    reference: float | None,
+    lower_bound: float | None,
 ) -> dict[str, Any]:
     best_t = None
     best_obj = None
     within = None
+    proven_within = None
     for t, p in trace.events:
         if best_obj is None or p.objective_total < best_obj - 1e-6:
             best_obj, best_t = p.objective_total, t
         if reference is not None and within is None and p.objective_total <= reference * 1.01 + 1e-9:
             within = t
+        if (
+            lower_bound is not None
+            and proven_within is None
+            and p.objective_total <= lower_bound * 1.01 + 1e-9
+        ):
+            proven_within = t
     violations = len(validate_plan(plan, case.problem)) if plan is not None else None
+    proven = (
+        reference is not None and lower_bound is not None and reference <= lower_bound * (1 + 1e-4) + 1e-9
+    )
     return {
         "case": case.name,
         "method": method,
@@ -155,11 +197,13 @@ def row(
         "time_to_first_s": round(trace.events[0][0], 4) if trace.events else None,
         "time_to_best_s": round(best_t, 4) if best_t is not None else None,
         "time_to_within_1pct_s": round(within, 4) if within is not None else None,
+        "time_to_proven_1pct_s": round(proven_within, 4) if proven_within is not None else None,
         "makespan_s": plan.makespan_s if plan is not None else None,
         "objective": round(plan.objective_total, 3) if plan is not None else None,
         "gap": round(plan.gap, 4) if plan is not None and plan.gap is not None else None,
         "violations": violations,
         "reference_objective": round(reference, 3) if reference is not None else None,
+        "lower_bound": round(lower_bound, 3) if lower_bound is not None else None,
         "reference_proven_optimal": proven,
         "note": note,
         "load_avg_1m": round(os.getloadavg()[0], 2),
@@ -178,36 +222,39 @@ def main() -> None:
     for case in cases(args.quick, args.mono_s, args.comb_s):
         if args.cases and case.name not in args.cases:
             continue
-        runs: dict[str, tuple[Trace, Plan | None, str]] = {}
+        runs: dict[str, tuple[Trace, Plan | None, str, float | None]] = {}
         if case.mono_s > 0:
             runs["milp_monolithic"] = run("milp", case, case.mono_s)
         runs["fast"] = run("fast", case, 0.1)
         runs["combined"] = run("combined", case, case.comb_s)
         if case.long_comb_s > 0:
             runs[f"combined_{case.long_comb_s:.0f}s"] = run("combined", case, case.long_comb_s)
-        mono = runs.get("milp_monolithic")
-        mono_plan = mono[1] if mono is not None else None
-        reference = mono_plan.objective_total if mono_plan is not None else None
-        proven = mono_plan is not None and mono_plan.gap is not None and mono_plan.gap <= 1e-4
+        if case.bound_s > 0:
+            runs["decomposition"] = run("decomposition", case, case.bound_s)
+        objectives = [p.objective_total for _, p, _, _ in runs.values() if p is not None]
+        reference = min(objectives) if objectives else None
+        bounds = [b for _, _, _, b in runs.values() if b is not None and math.isfinite(b)]
+        lower_bound = max(bounds) if bounds else None
         fast_ms = fast_times_ms(case, 11 if args.quick else 31) if runs["fast"][1] is not None else []
-        for method, (trace, plan, note) in runs.items():
+        for method, (trace, plan, note, _) in runs.items():
             if method == "milp_monolithic" and plan is not None and plan.gap is not None and plan.gap <= 1e-4:
                 note = note or "proven optimal"
             timed = method == "fast" and bool(fast_ms)
             rows.append(
                 {
                     "mode": "quick" if args.quick else "full",
-                    **row(case, method, trace, plan, note, reference, proven),
+                    **row(case, method, trace, plan, note, reference, lower_bound),
                     "median_ms": round(statistics.median(fast_ms), 2) if timed else None,
                     "p99_ms": round(float(np.percentile(fast_ms, 99)), 2) if timed else None,
                 }
             )
             r = rows[-1]
             print(
-                f"{r['case']:<22} {r['method']:<17} first {r['time_to_first_s']!s:>8} "
+                f"{r['case']:<20} {r['method']:<16} first {r['time_to_first_s']!s:>8} "
                 f"best {r['time_to_best_s']!s:>8} 1% {r['time_to_within_1pct_s']!s:>8} "
-                f"makespan {r['makespan_s']!s:>6} obj {r['objective']!s:>9} "
-                f"gap {r['gap']!s:>7} viol {r['violations']!s:>3} median_ms {r['median_ms']!s:>6} "
+                f"proven1% {r['time_to_proven_1pct_s']!s:>8} makespan {r['makespan_s']!s:>6} "
+                f"obj {r['objective']!s:>9} gap {r['gap']!s:>7} lb {r['lower_bound']!s:>9} "
+                f"viol {r['violations']!s:>3} median_ms {r['median_ms']!s:>6} "
                 f"p99_ms {r['p99_ms']!s:>6} load {r['load_avg_1m']} {r['note']}",
                 flush=True,
             )

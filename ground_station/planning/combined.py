@@ -6,7 +6,9 @@
    grounded, then timed by the per-UAV LPs of :mod:`timing` (the thesis MILP with its
    binaries fixed around the route); with data flow the custody comes from the greedy
    ferry schedule when it satisfies 5.34-5.43, else from the corridor MILP with data flow.
-3. The monolithic MILP, warm-started with the best plan, runs for the rest of the time
+3. For small problems, when the time limit leaves room for it, the enumeration of
+   :mod:`optimality`: a proven lower bound by decomposition and the best plan it meets.
+4. The monolithic MILP, warm-started with the best plan, runs for the rest of the time
    limit: it publishes any better plan and proves the gap of the best one.
 
 Every improvement is published through ``on_improvement``.
@@ -14,6 +16,7 @@ Every improvement is published through ``on_improvement``.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -21,6 +24,7 @@ from collections.abc import Callable
 from ground_station.planning.fast import FastPlanner, GroundingFailure, ground
 from ground_station.planning.feasibility import objective_lower_bound
 from ground_station.planning.milp import MilpModel, MilpParts, corridor_around, relative_gap
+from ground_station.planning.optimality import BoundNotApplicable, decomposition_bound, leaf_count
 from ground_station.planning.problem import PlanningProblem
 from ground_station.planning.routing import Routing, exact_applicable, exact_candidates, heuristic_routing
 from ground_station.planning.schedule import Schedule, objective_terms, schedule_to_plan
@@ -30,6 +34,7 @@ from protocol.plan import Plan
 
 MONOLITHIC_MAX_BINARIES = 20000
 MONOLITHIC_S_PER_BINARY = 2e-4  # seconds of the time limit needed per binary before the stage is worth it
+ENUMERATION_S_PER_LEAF = 0.03  # seconds per leaf LP of the decomposition bound (measured: ~23 ms)
 
 
 def _estimated_binaries(problem: PlanningProblem) -> int:
@@ -142,6 +147,10 @@ class CombinedPlanner:
         sched = best[0][1]
         self.goals = sched.routing()
         bound = objective_lower_bound(problem)
+        if not (stop is not None and stop.is_set()):
+            bound = max(bound, self._enumerate(problem, end, offer))
+            sched = best[0][1]
+            self.goals = sched.routing()
         remaining = end - time.perf_counter()
         if monolithic and remaining > 0.2 and not (stop is not None and stop.is_set()):
             model = MilpModel(problem)
@@ -166,6 +175,26 @@ class CombinedPlanner:
         return schedule_to_plan(
             problem, sched, method=self.method, plan_id=count[0] + 1, gap=gap, solve_time_s=elapsed()
         )
+
+    def _enumerate(
+        self, problem: PlanningProblem, end: float, offer: Callable[[Schedule, float | None], bool]
+    ) -> float:
+        """The decomposition bound when it fits before ``end``: offers its plan, returns the bound."""
+        budget = end - time.perf_counter()
+        cap = int(budget / ENUMERATION_S_PER_LEAF)
+        if cap <= 0:
+            return -math.inf
+        try:
+            if leaf_count(problem, cap) > cap:
+                return -math.inf
+            got = decomposition_bound(problem, deadline=end)
+        except (BoundNotApplicable, TimeoutError):
+            return -math.inf
+        if got.schedule is not None and not validate_plan(
+            schedule_to_plan(problem, got.schedule, method=self.method), problem
+        ):
+            offer(got.schedule, got.gap)
+        return got.lower_bound
 
     def _corridor(self, problem: PlanningProblem, ref: Schedule, deadline: float) -> Schedule | None:
         """The thesis MILP restricted to a corridor around a valid reference, warm-started with it."""

@@ -85,7 +85,7 @@ class UavTimingModel:
         self._lb = np.asarray(self.model.lp.lb)
         self._ub = np.asarray(self.model.lp.ub)
         self._int_cols = np.flatnonzero(np.asarray(self.model.lp.integer))
-        self.cache: dict[tuple[tuple[int, ...], int], TimedUav | None] = {}
+        self.cache: dict[tuple[tuple[int, ...], int], tuple[float, TimedUav | None] | None] = {}
         # the grounded path itself is the reference for the grounded timing
         self._ref_key = (tuple(ref_steps), ref_finish)
         self._ref_pos = ref_pos
@@ -116,13 +116,19 @@ class UavTimingModel:
         return np.asarray(pts)
 
     def evaluate(self, steps: tuple[int, ...], finish: int) -> TimedUav | None:
-        key = (steps, finish)
-        if key in self.cache:
-            return self.cache[key]
-        self.cache[key] = result = self._evaluate(steps, finish)
-        return result
+        """The best path found with these visit steps and first home step (None: none)."""
+        got = self.evaluate_bound(steps, finish)
+        return None if got is None else got[1]
 
-    def _evaluate(self, steps: tuple[int, ...], finish: int) -> TimedUav | None:
+    def evaluate_bound(self, steps: tuple[int, ...], finish: int) -> tuple[float, TimedUav | None] | None:
+        """A lower bound on the acceleration of every path with these visit steps and first
+        home step (None: there is no such path) and the best path found."""
+        key = (steps, finish)
+        if key not in self.cache:
+            self.cache[key] = self._evaluate(steps, finish)
+        return self.cache[key]
+
+    def _evaluate(self, steps: tuple[int, ...], finish: int) -> tuple[float, TimedUav | None] | None:
         pr = self.problem
         ix = self.model.ix
         n_steps = pr.params.horizon_steps
@@ -134,9 +140,6 @@ class UavTimingModel:
                 return None
         if (0, finish, len(pr.nodes)) not in ix.bwp:
             return None
-        ref = self._reference(steps, finish)
-        if ref is None:
-            return None
         lb = self._lb.copy()
         ub = self._ub.copy()
         ub[self._int_cols] = 0.0
@@ -147,24 +150,49 @@ class UavTimingModel:
         for i in range(finish, n_steps + 1):
             c = ix.bwp[(0, i, len(pr.nodes))]
             lb[c] = ub[c] = 1.0
+        # the sectors relaxed: a lower bound on every path with these visit and home steps,
+        # and velocities whose sectors usually give the best such path
+        sector_cols = np.asarray([c for i in range(n_steps) for c in ix.bvel[(0, i)].values()])
+        ub_relaxed = ub.copy()
+        ub_relaxed[sector_cols] = 1.0
+        relaxed = self._run(lb, ub_relaxed)
+        if relaxed is None:
+            return None
+        bound = relaxed[1] - pr.params.gamma_finish * finish
+        candidates = [self._velocities(relaxed[0])]
+        ref = self._reference(steps, finish)
+        if ref is not None:
+            v_ref = np.tile(-pr.wind, (n_steps, 1))
+            v_ref[:finish] = np.diff(ref, axis=0) / pr.params.dt_s - pr.wind
+            candidates.append(v_ref)
+        best: TimedUav | None = None
         xi = pr.xi_vel
-        v_ref = np.tile(-pr.wind, (n_steps, 1))
-        v_ref[:finish] = np.diff(ref, axis=0) / pr.params.dt_s - pr.wind
-        for i in range(n_steps):
-            k = int(np.argmax(xi @ v_ref[i]))
-            c = ix.bvel[(0, i)][k]
-            lb[c] = ub[c] = 1.0
+        for v in candidates:
+            lb_k, ub_k = lb.copy(), ub.copy()
+            for i in range(n_steps):
+                c = ix.bvel[(0, i)][int(np.argmax(xi @ v[i]))]
+                lb_k[c] = ub_k[c] = 1.0
+            got = self._run(lb_k, ub_k)
+            if got is None:
+                continue
+            acc = got[1] - pr.params.gamma_finish * finish
+            if best is None or acc < best.acceleration:
+                u = self.model.schedule_from_solution(np.round(got[0], 9)).uavs[0]
+                best = TimedUav(acceleration=acc, finish_step=finish, schedule=u, steps=steps)
+        return bound, best
+
+    def _velocities(self, col: np.ndarray) -> np.ndarray:
+        ix = self.model.ix
+        return np.asarray([[col[c] for c in ix.v[(0, i)]] for i in range(self.problem.params.horizon_steps)])
+
+    def _run(self, lb: np.ndarray, ub: np.ndarray) -> tuple[np.ndarray, float] | None:
+        """Solve with these column bounds (from the previous basis): solution and objective."""
         idx = np.arange(len(lb), dtype=np.int32)
         self.h.changeColsBounds(len(lb), idx, lb, ub)
         self.h.run()
         if self.h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             return None
-        col = np.asarray(self.h.getSolution().col_value)
-        sched = self.model.schedule_from_solution(np.round(col, 9))
-        u = sched.uavs[0]
-        obj = float(self.h.getInfo().objective_function_value)
-        acc = obj - pr.params.gamma_finish * finish
-        return TimedUav(acceleration=acc, finish_step=finish, schedule=u, steps=steps)
+        return np.asarray(self.h.getSolution().col_value), float(self.h.getInfo().objective_function_value)
 
 
 def _local_search(model: UavTimingModel, steps: tuple[int, ...], finish: int, budget: int) -> TimedUav | None:
