@@ -142,6 +142,66 @@ def plan(
     plan_once(scenario, method=method, out=out, time_limit_s=time_limit_s, console=Console())
 
 
+experiment_app = typer.Typer(no_args_is_help=True, help="Experiments over whole missions.")
+app.add_typer(experiment_app, name="experiment")
+
+
+@experiment_app.command("link-sweep")
+def link_sweep(
+    scenario: Annotated[Path, typer.Argument(help="scenario TOML file")],
+    out: Annotated[Path, typer.Option("--out", help="folder for the table, the plots and every run")],
+    profiles: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--profiles",
+            help="sweep points, PROFILE[:key=value,...] with delay_s, jitter_s, rate_bps, loss_01 "
+            "(repeat the option; default: the full sweep, or rfd900 and iridium_sbd with --quick)",
+        ),
+    ] = None,
+    quick: Annotated[
+        bool, typer.Option("--quick", help="two points, each mission cut at 100 s of mission time")
+    ] = False,
+    until_s: Annotated[
+        float | None, typer.Option("--until-s", help="cut every mission at this mission time")
+    ] = None,
+    real_time_factor: Annotated[
+        float, typer.Option("--real-time-factor", help="mission seconds per wall second")
+    ] = 10.0,
+) -> None:
+    """Fly the scenario once per link condition; write link_sweep.csv/.json/.png (success,
+    completion time, plan age at the vehicle, uplink time against the protocol's lower bound)."""
+    from ground_station.run.experiments import (
+        FULL_POINTS,
+        QUICK_POINTS,
+        QUICK_UNTIL_S,
+        SweepSettings,
+        parse_point,
+        run_sweep,
+    )
+    from protocol.scenario import LINK_PROFILES
+
+    load_scenario(scenario)
+    texts = profiles or list(QUICK_POINTS if quick else FULL_POINTS)
+    points = tuple(parse_point(t, known_profiles=LINK_PROFILES) for t in texts)
+    settings = SweepSettings(
+        out_dir=out,
+        points=points,
+        real_time_factor=real_time_factor,
+        until_s=until_s if until_s is not None else (QUICK_UNTIL_S if quick else None),
+    )
+
+    def show(row: dict[str, object]) -> None:
+        typer.echo(
+            f"{row['point']}: complete={row.get('mission_complete')} "
+            f"delivered={row.get('data_delivered_fraction')} uploads={row.get('uploads')} "
+            f"transfer/bound={row.get('transfer_over_bound_median')} "
+            f"plan age={row.get('plan_age_median_s')} s {row.get('error', '')}"
+        )
+
+    run_sweep(scenario, settings, on_point=show)
+    typer.echo(f"wrote {out / 'link_sweep.csv'}, {out / 'link_sweep.json'}, {out / 'link_sweep.png'}")
+
+
 def main() -> None:
     """Entry point: run the app, reporting input errors as one line with exit code 2."""
     try:

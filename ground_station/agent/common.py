@@ -114,6 +114,7 @@ class CommonAgent:
                 ),
                 time_scale=time_scale,
                 stream_intervals_s=link_classes[u.id].stream_intervals_s,
+                lead_s=link_classes[u.id].uplink_lead_s,
             )
             for u in scenario.uavs
         }

@@ -105,6 +105,7 @@ class UplinkRecord:
     visits: tuple[str, ...] = ()
     companion_takeover: bool = False  # timing sent: the companion is to confirm and fly the plan
     bytes_sent: int = 0  # compact path: every frame the ground station put on the link
+    chunks: int = 0  # compact path: AMPE_PLAN_CHUNKs the plan took
     transfer_s: float | None = None  # mission seconds to the end of the transfer (before verifying)
     vehicle_plan_id: int | None = None  # the id the plan went under (compact path: per attempt)
 
@@ -460,6 +461,7 @@ class UplinkReactor(Reactor):
             detail=detail.strip(),
             visits=job.visits,
             bytes_sent=0 if stats is None else stats.bytes,
+            chunks=0 if stats is None else stats.chunks,
             transfer_s=self._mission_s(report.transfer_s),
             vehicle_plan_id=wire_id,
         )

@@ -63,7 +63,9 @@ class LinkClass:
     ``rate_bps`` and ``frame_overhead_bytes`` give a frame's air time; ``min_one_way_s`` is
     the shortest one-way delay (propagation, no jitter). ``high_latency`` selects the compact
     plan uplink and the thinned telemetry of ``stream_intervals_s`` (message id -> interval,
-    :data:`STREAM_OFF_S` = off; empty: the vehicle's defaults).
+    :data:`STREAM_OFF_S` = off; empty: the vehicle's defaults). ``uplink_lead_s`` is how far
+    ahead a mission must start to be on the vehicle before the UAV gets there: the uplink drops
+    the waypoints due sooner (a compact plan reaches an Iridium companion 5-20 s after it is sent).
     """
 
     profile: str
@@ -71,6 +73,7 @@ class LinkClass:
     rate_bps: float
     frame_overhead_bytes: int
     min_one_way_s: float
+    uplink_lead_s: float = 5.0
     stream_intervals_s: Mapping[int, float] = field(default_factory=dict)
 
     def air_time_s(self, frame_bytes: int) -> float:
@@ -86,6 +89,7 @@ LINK_CLASSES: Mapping[str, LinkClass] = MappingProxyType(
             rate_bps=2400.0,
             frame_overhead_bytes=40,
             min_one_way_s=1.5,
+            uplink_lead_s=20.0,
             stream_intervals_s=_HIGH_LATENCY_STREAMS_S,
         ),
         "rfd900": LinkClass(
