@@ -34,7 +34,8 @@ from protocol.plan import Plan
 
 MONOLITHIC_MAX_BINARIES = 20000
 MONOLITHIC_S_PER_BINARY = 2e-4  # seconds of the time limit needed per binary before the stage is worth it
-ENUMERATION_S_PER_LEAF = 0.03  # seconds per leaf LP of the decomposition bound (measured: ~23 ms)
+ENUMERATION_S_PER_LEAF = 0.02  # seconds per leaf LP of the decomposition bound (measured: 14-23 ms)
+ENUMERATION_MILP_SHARE = 0.1  # share of the time limit left to the monolithic MILP after the enumeration
 
 
 def _estimated_binaries(problem: PlanningProblem) -> int:
@@ -148,7 +149,7 @@ class CombinedPlanner:
         self.goals = sched.routing()
         bound = objective_lower_bound(problem)
         if not (stop is not None and stop.is_set()):
-            bound = max(bound, self._enumerate(problem, end, offer))
+            bound = max(bound, self._enumerate(problem, end - ENUMERATION_MILP_SHARE * time_limit_s, offer))
             sched = best[0][1]
             self.goals = sched.routing()
         remaining = end - time.perf_counter()
@@ -179,7 +180,8 @@ class CombinedPlanner:
     def _enumerate(
         self, problem: PlanningProblem, end: float, offer: Callable[[Schedule, float | None], bool]
     ) -> float:
-        """The decomposition bound when it fits before ``end``: offers its plan, returns the bound."""
+        """The decomposition bound when it fits before ``end``, refined until then: offers its
+        plan, returns the bound."""
         budget = end - time.perf_counter()
         cap = int(budget / ENUMERATION_S_PER_LEAF)
         if cap <= 0:
@@ -187,7 +189,7 @@ class CombinedPlanner:
         try:
             if leaf_count(problem, cap) > cap:
                 return -math.inf
-            got = decomposition_bound(problem, deadline=end)
+            got = decomposition_bound(problem, deadline=end, refine_until=end)
         except (BoundNotApplicable, TimeoutError):
             return -math.inf
         if got.schedule is not None and not validate_plan(

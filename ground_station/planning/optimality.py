@@ -97,13 +97,117 @@ def leaf_count(problem: PlanningProblem, cap: int) -> int:
     return total
 
 
+@dataclass
+class _Leaf:
+    """One (order, visit steps, home step) of one UAV: its model, bound and state of proof."""
+
+    model: UavTimingModel
+    steps: tuple[int, ...]
+    finish: int
+    bound: float
+    refined: bool = False  # solved as a MILP
+    proven: bool = False  # and its optimum proven (its bound is exact)
+
+
+Key = tuple[str, frozenset[str]]  # (UAV, node set)
+
+
+class _Tables:
+    """Per UAV and node set: the leaves by home step and the best path per home step."""
+
+    def __init__(self) -> None:
+        self.leaves: dict[Key, list[_Leaf]] = {}
+        self.paths: dict[Key, dict[int, TimedUav]] = {}
+
+    def add_path(self, key: Key, timed: TimedUav) -> None:
+        p_f = self.paths.setdefault(key, {})
+        f = timed.finish_step
+        if f not in p_f or timed.acceleration < p_f[f].acceleration:
+            p_f[f] = timed
+
+    def least(self, key: Key, cap: int) -> _Leaf | None:
+        """The leaf of least bound with home by ``cap``."""
+        return min(
+            (lf for lf in self.leaves.get(key, ()) if lf.finish <= cap), key=lambda lf: lf.bound, default=None
+        )
+
+
+def _assignments(problem: PlanningProblem) -> list[list[Key]]:
+    ids = problem.node_ids
+    n_w = len(ids)
+    return [
+        [
+            (u.uav_id, frozenset(ids[k] for k in range(n_w) if assign[k] == p))
+            for p, u in enumerate(problem.uavs)
+        ]
+        for assign in itertools.product(range(len(problem.uavs)), repeat=n_w)
+    ]
+
+
+def _lower_bound(problem: PlanningProblem, tables: _Tables) -> tuple[float, list[_Leaf]]:
+    """The least ``gamma * cap + sum of least leaf bounds`` and the leaves that give it."""
+    gamma = problem.params.gamma_finish
+    best = math.inf
+    arg: list[_Leaf] = []
+    for keys in _assignments(problem):
+        for cap in range(1, problem.params.horizon_steps + 1):
+            leaves = [tables.least(k, cap) for k in keys]
+            if any(lf is None for lf in leaves):
+                continue
+            chosen = [lf for lf in leaves if lf is not None]
+            total = gamma * cap + sum(lf.bound for lf in chosen)
+            if total < best:
+                best, arg = total, chosen
+    return best, arg
+
+
+def _best_plan(problem: PlanningProblem, tables: _Tables) -> tuple[float, Schedule | None]:
+    """The best valid combination of per-UAV paths (the validator checks anti-collision)."""
+    gamma = problem.params.gamma_finish
+    best_obj = math.inf
+    best_sched: Schedule | None = None
+    for keys in _assignments(problem):
+        for cap in range(1, problem.params.horizon_steps + 1):
+            picks = [
+                min(
+                    (t for f, t in tables.paths.get(k, {}).items() if f <= cap),
+                    key=lambda t: t.acceleration,
+                    default=None,
+                )
+                for k in keys
+            ]
+            chosen = [t for t in picks if t is not None]
+            if len(chosen) < len(picks):
+                continue
+            total = gamma * max(t.finish_step for t in chosen) + sum(t.acceleration for t in chosen)
+            if total >= best_obj - 1e-9:
+                continue
+            uavs = tuple(t.schedule for t in chosen)
+            sched = Schedule(uavs=uavs, transfers=deliveries_after(problem, uavs))
+            if validate_plan(schedule_to_plan(problem, sched, method="decomposition"), problem):
+                continue  # e.g. the UAVs' paths collide: not a plan
+            best_obj = float(sum(objective_terms(problem, sched).values()))
+            best_sched = sched
+    return best_obj, best_sched
+
+
 def decomposition_bound(
-    problem: PlanningProblem, *, max_assignments: int = 5000, deadline: float | None = None
+    problem: PlanningProblem,
+    *,
+    max_assignments: int = 5000,
+    deadline: float | None = None,
+    refine_until: float | None = None,
+    leaf_time_s: float = 10.0,
 ) -> DecompositionBound:
     """The lower bound and best plan of the enumeration above (static nodes only).
 
     ``deadline`` (a ``time.perf_counter()`` value) stops the enumeration early: the result is
-    then no bound, so :class:`TimeoutError` is raised.
+    then no bound, so :class:`TimeoutError` is raised. With ``refine_until`` the bound is then
+    raised, best first, until that time: the leaf that gives the least combination is solved
+    as a MILP (sectors integer, at most ``leaf_time_s``) and its bound replaced by HiGHS'
+    dual bound; its path joins the candidates. It stops early when every leaf of the least
+    combination has been solved so; if all of them were proven optimal the bound is the
+    optimum of the problem without anti-collision.
     """
     t0 = time.perf_counter()
     if any(nd.vel_ned_m_s != (0.0, 0.0, 0.0) for nd in problem.nodes):
@@ -111,19 +215,14 @@ def decomposition_bound(
     n_u, n_w = len(problem.uavs), len(problem.nodes)
     if n_u**n_w > max_assignments:
         raise BoundNotApplicable(f"{n_u**n_w} assignments of nodes to UAVs exceed {max_assignments}")
-    gamma = problem.params.gamma_finish
     n_steps = problem.params.horizon_steps
-    ids = problem.node_ids
-    # per UAV and node subset: per home step the least bound and the best feasible path
-    bounds: dict[tuple[str, frozenset[str]], dict[int, float]] = {}
-    paths: dict[tuple[str, frozenset[str]], dict[int, TimedUav]] = {}
-    leaves = 0
+    tables = _Tables()
+    count = 0
     for u in problem.uavs:
         for size in range(n_w + 1):
-            for subset in itertools.combinations(ids, size):
+            for subset in itertools.combinations(problem.node_ids, size):
                 key = (u.uav_id, frozenset(subset))
-                b_f: dict[int, float] = {}
-                p_f: dict[int, TimedUav] = {}
+                leaves = tables.leaves.setdefault(key, [])
                 for order in itertools.permutations(subset):
                     cand = _leaf_steps(problem, u.uav_id, order)
                     if not cand:
@@ -136,50 +235,36 @@ def decomposition_bound(
                     for steps, f in cand:
                         if deadline is not None and time.perf_counter() >= deadline:
                             raise TimeoutError("decomposition bound: deadline reached")
-                        leaves += 1
+                        count += 1
                         got = model.evaluate_bound(steps, f)
                         if got is None:
                             continue
-                        bound, timed = got
-                        b_f[f] = min(b_f.get(f, math.inf), bound)
-                        if timed is not None and (f not in p_f or timed.acceleration < p_f[f].acceleration):
-                            p_f[f] = timed
-                bounds[key] = b_f
-                paths[key] = p_f
-    lower = math.inf
-    best_obj = math.inf
-    best_sched: Schedule | None = None
-    for assign in itertools.product(range(n_u), repeat=n_w):
-        keys = [
-            (u.uav_id, frozenset(ids[k] for k in range(n_w) if assign[k] == p))
-            for p, u in enumerate(problem.uavs)
-        ]
-        if any(not bounds[k] for k in keys):
-            continue
-        for cap in range(1, n_steps + 1):
-            lows = [min((v for f, v in bounds[k].items() if f <= cap), default=math.inf) for k in keys]
-            lower = min(lower, gamma * cap + sum(lows))
-            picks = [
-                min((t for f, t in paths[k].items() if f <= cap), key=lambda t: t.acceleration, default=None)
-                for k in keys
-            ]
-            if any(t is None for t in picks):
-                continue
-            total = gamma * max(t.finish_step for t in picks if t is not None) + sum(
-                t.acceleration for t in picks if t is not None
-            )
-            if total >= best_obj - 1e-9:
-                continue
-            uavs = tuple(t.schedule for t in picks if t is not None)
-            sched = Schedule(uavs=uavs, transfers=deliveries_after(problem, uavs))
-            if validate_plan(schedule_to_plan(problem, sched, method="bound"), problem):
-                continue  # e.g. the UAVs' paths collide: not a plan
-            best_obj = float(sum(objective_terms(problem, sched).values()))
-            best_sched = sched
+                        leaves.append(_Leaf(model=model, steps=steps, finish=f, bound=got[0]))
+                        if got[1] is not None:
+                            tables.add_path(key, got[1])
+    lower, arg = _lower_bound(problem, tables)
+    while refine_until is not None and time.perf_counter() < refine_until:
+        todo = [lf for lf in arg if not lf.refined]
+        if not todo:
+            break  # the least combination is proven leaf by leaf
+        leaf = min(todo, key=lambda lf: lf.bound)
+        exact = leaf.model.solve_exact(
+            leaf.steps, leaf.finish, min(leaf_time_s, refine_until - time.perf_counter())
+        )
+        leaf.refined = True  # solved once: proven, or its bound raised as far as its time allowed
+        if exact is None:
+            leaf.bound = math.inf
+        else:
+            bound, timed, leaf.proven = exact
+            leaf.bound = max(leaf.bound, bound)
+            if timed is not None:
+                tables.add_path((leaf.model.uav_id, frozenset(leaf.model.nodes)), timed)
+        lower, arg = _lower_bound(problem, tables)
+    best_obj, best_sched = _best_plan(problem, tables)
     return DecompositionBound(
         lower_bound=lower,
         schedule=best_sched,
         objective=best_obj if best_sched is not None else None,
-        leaves=leaves,
+        leaves=count,
         solve_time_s=time.perf_counter() - t0,
     )

@@ -85,6 +85,8 @@ class UavTimingModel:
         self._lb = np.asarray(self.model.lp.lb)
         self._ub = np.asarray(self.model.lp.ub)
         self._int_cols = np.flatnonzero(np.asarray(self.model.lp.integer))
+        ix = self.model.ix
+        self._sector_cols = np.asarray([c for i in range(n_steps) for c in ix.bvel[(0, i)].values()])
         self.cache: dict[tuple[tuple[int, ...], int], tuple[float, TimedUav | None] | None] = {}
         # the grounded path itself is the reference for the grounded timing
         self._ref_key = (tuple(ref_steps), ref_finish)
@@ -140,21 +142,11 @@ class UavTimingModel:
                 return None
         if (0, finish, len(pr.nodes)) not in ix.bwp:
             return None
-        lb = self._lb.copy()
-        ub = self._ub.copy()
-        ub[self._int_cols] = 0.0
-        lb[self._int_cols] = 0.0
-        for k, s in enumerate(steps):
-            c = ix.bwp[(0, s, k)]
-            lb[c] = ub[c] = 1.0
-        for i in range(finish, n_steps + 1):
-            c = ix.bwp[(0, i, len(pr.nodes))]
-            lb[c] = ub[c] = 1.0
+        lb, ub = self._fixed_bounds(steps, finish)
         # the sectors relaxed: a lower bound on every path with these visit and home steps,
         # and velocities whose sectors usually give the best such path
-        sector_cols = np.asarray([c for i in range(n_steps) for c in ix.bvel[(0, i)].values()])
         ub_relaxed = ub.copy()
-        ub_relaxed[sector_cols] = 1.0
+        ub_relaxed[self._sector_cols] = 1.0
         relaxed = self._run(lb, ub_relaxed)
         if relaxed is None:
             return None
@@ -180,6 +172,57 @@ class UavTimingModel:
                 u = self.model.schedule_from_solution(np.round(got[0], 9)).uavs[0]
                 best = TimedUav(acceleration=acc, finish_step=finish, schedule=u, steps=steps)
         return bound, best
+
+    def _fixed_bounds(self, steps: tuple[int, ...], finish: int) -> tuple[np.ndarray, np.ndarray]:
+        """Column bounds with every binary fixed: these visit steps, home from ``finish``, no sector."""
+        ix = self.model.ix
+        lb = self._lb.copy()
+        ub = self._ub.copy()
+        ub[self._int_cols] = 0.0
+        lb[self._int_cols] = 0.0
+        for k, s in enumerate(steps):
+            c = ix.bwp[(0, s, k)]
+            lb[c] = ub[c] = 1.0
+        for i in range(finish, self.problem.params.horizon_steps + 1):
+            c = ix.bwp[(0, i, len(self.problem.nodes))]
+            lb[c] = ub[c] = 1.0
+        return lb, ub
+
+    def solve_exact(
+        self, steps: tuple[int, ...], finish: int, time_limit_s: float
+    ) -> tuple[float, TimedUav | None, bool] | None:
+        """The single-UAV MILP with these visit steps and first home step, sectors integer.
+
+        Returns a lower bound on the acceleration of every such path (HiGHS' dual bound), the
+        best path found, and whether it is proven optimal; None when HiGHS proves there is none.
+        """
+        if self.evaluate_bound(steps, finish) is None:
+            return None
+        lb, ub = self._fixed_bounds(steps, finish)
+        ub[self._sector_cols] = 1.0
+        lp = self.model.lp.highs_lp()
+        lp.col_lower_ = lb
+        lp.col_upper_ = ub
+        h = highspy.Highs()
+        h.silent()
+        h.setOptionValue("threads", 1)
+        h.setOptionValue("time_limit", max(0.01, time_limit_s))
+        h.setOptionValue("mip_rel_gap", 1e-6)
+        h.passModel(lp)
+        h.run()
+        status = h.getModelStatus()
+        if status == highspy.HighsModelStatus.kInfeasible:
+            return None
+        info = h.getInfo()
+        gamma_f = self.problem.params.gamma_finish * finish
+        bound = float(info.mip_dual_bound) - gamma_f
+        best: TimedUav | None = None
+        if info.primal_solution_status == highspy.SolutionStatus.kSolutionStatusFeasible:
+            col = np.round(np.asarray(h.getSolution().col_value), 9)
+            u = self.model.schedule_from_solution(col).uavs[0]
+            acc = float(info.objective_function_value) - gamma_f
+            best = TimedUav(acceleration=acc, finish_step=finish, schedule=u, steps=steps)
+        return bound, best, status == highspy.HighsModelStatus.kOptimal
 
     def _velocities(self, col: np.ndarray) -> np.ndarray:
         ix = self.model.ix

@@ -110,3 +110,20 @@ def test_background_run_reports_an_infeasible_mission() -> None:
     run = PlanningRun(FastPlanner(), problem, time_limit_s=1.0)
     assert run.wait(timeout_s=10.0)
     assert isinstance(run.error, InfeasibleMission) and run.latest is None
+
+
+def test_combined_proves_a_two_uav_optimum_by_decomposition_alone() -> None:
+    problem = make_problem(
+        nodes={"n1": (350.0, 0.0, -100.0), "n2": (0.0, 350.0, -100.0)},
+        uavs={"u1": (-10.0, -20.0, -100.0), "u2": (-10.0, 20.0, -100.0)},
+        dt_s=10.0,
+        horizon_steps=5,
+        d_vel=4,
+        d_con=4,
+    )
+    plan = CombinedPlanner(monolithic=False).plan(problem, time_limit_s=15.0)
+    optimum = MilpPlanner(mip_rel_gap=0.0).plan(problem, time_limit_s=25.0)
+    assert optimum.gap is not None and optimum.gap <= 1e-6
+    assert validate_plan(plan, problem) == []
+    assert plan.gap is not None and plan.gap <= 1e-6
+    assert plan.objective_total == pytest.approx(optimum.objective_total, rel=1e-6)

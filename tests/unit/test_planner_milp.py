@@ -1,8 +1,11 @@
-"""The thesis MILP on HiGHS: tiny cases against brute force, parts switchable, warm start, gap."""
+"""The thesis MILP on HiGHS: tiny cases against brute force, parts switchable, warm start, gap;
+the decomposition lower bound against brute force and the proven MILP."""
 
 from __future__ import annotations
 
 import itertools
+import time
+from dataclasses import replace
 from typing import Any
 
 import highspy
@@ -20,7 +23,8 @@ from ground_station.planning import (
     validate_plan,
 )
 from ground_station.planning.feasibility import objective_lower_bound
-from ground_station.planning.schedule import BASE
+from ground_station.planning.optimality import BoundNotApplicable, decomposition_bound
+from ground_station.planning.schedule import BASE, schedule_to_plan
 
 
 def _tiny(**params: Any) -> PlanningProblem:
@@ -39,6 +43,7 @@ def _brute_force(model: MilpModel) -> float:
     lp.integrality_ = [highspy.HighsVarType.kContinuous] * lp.num_col_
     h = highspy.Highs()
     h.silent()
+    h.setOptionValue("threads", 1)  # as every planner's HiGHS: the thread pool is per process
     h.passModel(lp)
     lb0 = np.asarray(model.lp.lb)
     ub0 = np.asarray(model.lp.ub)
@@ -137,3 +142,43 @@ def test_objective_lower_bound_is_below_the_optimum() -> None:
     res = MilpModel(problem).solve(time_limit_s=30.0, mip_rel_gap=0.0)
     assert res.objective is not None
     assert 0.0 < lb <= res.objective + 1e-9
+
+
+def test_decomposition_bound_is_below_the_optimum_and_proves_it_when_refined() -> None:
+    problem = _tiny()
+    optimum = _brute_force(MilpModel(problem))
+    relaxed = decomposition_bound(problem)
+    assert relaxed.lower_bound <= optimum + 1e-6
+    assert relaxed.objective is None or relaxed.objective >= optimum - 1e-6
+    refined = decomposition_bound(problem, refine_until=time.perf_counter() + 20.0)
+    assert refined.lower_bound == pytest.approx(optimum, rel=1e-6, abs=1e-6)
+    assert refined.objective == pytest.approx(optimum, rel=1e-6, abs=1e-6)
+    assert refined.gap is not None and refined.gap <= 1e-6
+    assert refined.schedule is not None
+    assert validate_plan(schedule_to_plan(problem, refined.schedule, method="decomposition"), problem) == []
+
+
+def test_decomposition_bound_holds_for_two_uavs_against_the_proven_milp() -> None:
+    problem = make_problem(
+        nodes={"n1": (350.0, 0.0, -100.0), "n2": (0.0, 350.0, -100.0)},
+        uavs={"u1": (-10.0, -20.0, -100.0), "u2": (-10.0, 20.0, -100.0)},
+        dt_s=10.0,
+        horizon_steps=5,
+        d_vel=4,
+        d_con=4,
+    )
+    res = MilpModel(problem).solve(time_limit_s=25.0, mip_rel_gap=0.0)
+    assert res.objective is not None and res.gap is not None and res.gap <= 1e-6
+    got = decomposition_bound(problem, refine_until=time.perf_counter() + 20.0)
+    assert got.lower_bound <= res.objective + 1e-6
+    # every leaf of the least combination solved exactly: the bound is the optimum without
+    # anti-collision, which these paths keep anyway
+    assert got.objective is not None and got.objective >= res.objective - 1e-6
+    assert got.lower_bound == pytest.approx(res.objective, rel=1e-6, abs=1e-6)
+
+
+def test_moving_nodes_are_refused_by_the_decomposition_bound() -> None:
+    problem = _tiny()
+    moving = replace(problem, nodes=(replace(problem.nodes[0], vel_ned_m_s=(1.0, 0.0, 0.0)),))
+    with pytest.raises(BoundNotApplicable, match="moving nodes"):
+        decomposition_bound(moving)
