@@ -61,7 +61,7 @@ class Case:
     comb_s: float
     mono_s: float  # 0: no monolithic baseline (model too large to build and solve usefully)
     long_comb_s: float = 0.0  # >0: also a long combined run, the "best any planner finds"
-    bound_s: float = 0.0  # >0: also the decomposition bound, stopped after this long
+    bound_s: float = 0.0  # >0: also the decomposition bound, enumerated and refined for this long
 
 
 def cases(quick: bool, mono_s: float | None, comb_s: float | None) -> list[Case]:
@@ -72,7 +72,9 @@ def cases(quick: bool, mono_s: float | None, comb_s: float | None) -> list[Case]
     c_small = comb_s if comb_s is not None else (4.0 if quick else 5.0)
     c_df = comb_s if comb_s is not None else (4.0 if quick else 120.0)
     out = [
-        Case(name="thesis_2d", problem=thesis, comb_s=c_small, mono_s=m_small, bound_s=600.0),
+        Case(
+            name="thesis_2d", problem=thesis, comb_s=c_small, mono_s=m_small, bound_s=60.0 if quick else 300.0
+        ),
         Case(name="thesis_3d", problem=with_params(thesis, three_d=True), comb_s=c_small, mono_s=m_small),
         Case(name="thesis_dataflow_2d", problem=dataflow, comb_s=c_df, mono_s=m_small),
         Case(
@@ -117,7 +119,8 @@ def run(method: str, case: Case, time_limit_s: float) -> tuple[Trace, Plan | Non
     trace = Trace(t0=time.perf_counter(), events=[])
     try:
         if method == "decomposition":
-            got = decomposition_bound(case.problem, deadline=time.perf_counter() + time_limit_s)
+            until = time.perf_counter() + time_limit_s
+            got = decomposition_bound(case.problem, deadline=until, refine_until=until)
             if got.schedule is None:
                 return trace, None, "no valid combination met", got.lower_bound
             plan = schedule_to_plan(
