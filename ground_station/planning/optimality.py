@@ -125,11 +125,18 @@ class _Tables:
         if f not in p_f or timed.acceleration < p_f[f].acceleration:
             p_f[f] = timed
 
-    def least(self, key: Key, cap: int) -> _Leaf | None:
-        """The leaf of least bound with home by ``cap``."""
-        return min(
-            (lf for lf in self.leaves.get(key, ()) if lf.finish <= cap), key=lambda lf: lf.bound, default=None
-        )
+    def least_by_cap(self, key: Key, n_steps: int) -> list[_Leaf | None]:
+        """Per cap 0..n_steps the leaf of least bound with home by the cap (None: no leaf)."""
+        out: list[_Leaf | None] = [None] * (n_steps + 1)
+        for lf in self.leaves.get(key, ()):
+            cur = out[lf.finish]
+            if cur is None or lf.bound < cur.bound:
+                out[lf.finish] = lf
+        for cap in range(1, n_steps + 1):
+            prev, cur = out[cap - 1], out[cap]
+            if prev is not None and (cur is None or prev.bound < cur.bound):
+                out[cap] = prev
+        return out
 
 
 def _assignments(problem: PlanningProblem) -> list[list[Key]]:
@@ -149,12 +156,14 @@ def _lower_bound(problem: PlanningProblem, tables: _Tables) -> tuple[float, list
     gamma = problem.params.gamma_finish
     best = math.inf
     arg: list[_Leaf] = []
+    n_steps = problem.params.horizon_steps
+    least = {key: tables.least_by_cap(key, n_steps) for key in tables.leaves}
     for keys in _assignments(problem):
-        for cap in range(1, problem.params.horizon_steps + 1):
-            leaves = [tables.least(k, cap) for k in keys]
-            if any(lf is None for lf in leaves):
-                continue
+        for cap in range(1, n_steps + 1):
+            leaves = [least[k][cap] if k in least else None for k in keys]
             chosen = [lf for lf in leaves if lf is not None]
+            if len(chosen) < len(leaves):
+                continue
             total = gamma * cap + sum(lf.bound for lf in chosen)
             if total < best:
                 best, arg = total, chosen
