@@ -241,7 +241,7 @@ class Station:
             )
         current = agent.planner.current
         for uav_id, uplink in agent.uplinks.items():
-            verdict = _check_mission(state.missions.get(uav_id), downloads[uav_id])
+            verdict = check_mission(state.missions.get(uav_id), downloads[uav_id])
             recovery.missions[uav_id] = verdict.text
             if verdict.held is not None:
                 uplink.missions[verdict.held.plan_id] = downloads[uav_id].items
@@ -255,27 +255,31 @@ class Station:
 
 
 @dataclass(frozen=True, kw_only=True)
-class _Verdict:
+class MissionVerdict:
     held: HeldMission | None  # the recorded mission, if the vehicle holds exactly it
     text: str
 
 
-def _check_mission(recorded: HeldMission | None, download: TransferReport) -> _Verdict:
+def check_mission(recorded: HeldMission | None, download: TransferReport) -> MissionVerdict:
     """Does the vehicle hold the mission the station recorded? By download and CRC-32."""
     if not download.ok:
-        return _Verdict(held=None, text=f"download failed: {download.result} {download.detail}".strip())
+        return MissionVerdict(held=None, text=f"download failed: {download.result} {download.detail}".strip())
     crc = mission_crc32(download.items)
     if recorded is None:
-        return _Verdict(held=None, text=f"holds {len(download.items)} items (CRC 0x{crc:08x}), none recorded")
+        return MissionVerdict(
+            held=None, text=f"holds {len(download.items)} items (CRC 0x{crc:08x}), none recorded"
+        )
     if crc != recorded.crc32 or len(download.items) != recorded.items:
-        return _Verdict(
+        return MissionVerdict(
             held=None,
             text=(
                 f"holds {len(download.items)} items (CRC 0x{crc:08x}), not plan {recorded.plan_id}'s "
                 f"{recorded.items} (0x{recorded.crc32:08x})"
             ),
         )
-    return _Verdict(held=recorded, text=f"verified: plan {recorded.plan_id}'s mission (CRC 0x{crc:08x})")
+    return MissionVerdict(
+        held=recorded, text=f"verified: plan {recorded.plan_id}'s mission (CRC 0x{crc:08x})"
+    )
 
 
 def _restore(agent: CommonAgent, state: StationState, plans: dict[int, Plan]) -> None:

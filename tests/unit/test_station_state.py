@@ -1,10 +1,12 @@
 """The ground station's saved state (ground_station.run.station_state): it reads back what was
 written (plans, records, missions), a bad file is an error naming file and field (never a
-silent fresh start), and an interrupted write leaves the previous state whole."""
+silent fresh start), and an interrupted write leaves the previous state whole; a restarted
+station checks each vehicle's mission against the record (ground_station.run.station)."""
 
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -14,7 +16,10 @@ from ground_station.agent.uplink import UplinkRecord
 from ground_station.planning.fast import FastPlanner
 from ground_station.planning.problem import problem_from_scenario
 from ground_station.run import station_state
+from ground_station.run.station import check_mission
 from ground_station.run.station_state import HeldMission, StationState, StationStateError
+from ground_station.uplink import MissionResult, TransferReport
+from protocol.mission import MissionItem, mission_crc32
 from protocol.scenario import load_scenario
 
 SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "thesis_static.toml"
@@ -78,3 +83,28 @@ def test_a_write_cut_short_leaves_the_previous_file(tmp_path: Path, monkeypatch:
     with pytest.raises(OSError, match="killed"):
         station_state.write_atomic(path, b'{"new": tru')
     assert path.read_bytes() == b'{"old": true}'
+
+
+def _download(
+    items: tuple[MissionItem, ...], result: MissionResult = MissionResult.SUCCESS
+) -> TransferReport:
+    return TransferReport(operation="download", result=result, duration_s=0.1, items=items)
+
+
+def test_a_vehicle_mission_is_verified_by_length_and_crc() -> None:
+    """The restarted station trusts its record only if the vehicle holds exactly that mission."""
+    items = tuple(
+        MissionItem(
+            seq=k, frame=6, command=16, x_lat_e7=634_305_000 + 1000 * k, y_lon_e7=103_951_000, z_m=100.0
+        )
+        for k in range(4)
+    )
+    recorded = HeldMission(plan_id=3, crc32=mission_crc32(items), items=len(items))
+    assert check_mission(recorded, _download(items)).held == recorded
+    moved = (*items[:3], replace(items[3], x_lat_e7=items[3].x_lat_e7 + 1))  # one waypoint 1 cm off
+    verdict = check_mission(recorded, _download(moved))
+    assert verdict.held is None and "not plan 3's" in verdict.text
+    assert check_mission(recorded, _download(items[:3])).held is None
+    failed = check_mission(recorded, _download((), MissionResult.TIMEOUT))
+    assert failed.held is None and failed.text.startswith("download failed")
+    assert check_mission(None, _download(items)).held is None
