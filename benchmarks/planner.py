@@ -215,65 +215,74 @@ def row(
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="short time limits, < 2 min")
-    ap.add_argument("--cases", nargs="*", help="only these case names")
+    ap.add_argument("--quick", action="store_true", help="short time limits, < 3 min")
+    ap.add_argument("--cases", nargs="*", help="only these case names, run in this order")
     ap.add_argument("--mono-s", type=float, help="monolithic MILP time limit")
     ap.add_argument("--comb-s", type=float, help="combined planner time limit")
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args()
+    mode = "quick" if args.quick else "full"
+    selected = {c.name: c for c in cases(args.quick, args.mono_s, args.comb_s)}
+    for name in args.cases or []:
+        if name not in selected:
+            ap.error(f"--cases: unknown case {name!r} (known: {', '.join(selected)})")
+    for name in args.cases or list(selected):  # in the order given: the most wanted first
+        rows = bench_case(selected[name], args.quick)
+        save(args.out, mode, name, rows)
+
+
+def bench_case(case: Case, quick: bool) -> list[dict[str, Any]]:
+    """Every planner on one case, in one run: the rows (also printed)."""
     rows: list[dict[str, Any]] = []
-    for case in cases(args.quick, args.mono_s, args.comb_s):
-        if args.cases and case.name not in args.cases:
-            continue
-        runs: dict[str, tuple[Trace, Plan | None, str, float | None]] = {}
-        if case.mono_s > 0:
-            runs["milp_monolithic"] = run("milp", case, case.mono_s)
-        runs["fast"] = run("fast", case, 0.1)
-        runs["combined"] = run("combined", case, case.comb_s)
-        if case.long_comb_s > 0:
-            runs[f"combined_{case.long_comb_s:.0f}s"] = run("combined", case, case.long_comb_s)
-        if case.bound_s > 0:
-            runs["decomposition"] = run("decomposition", case, case.bound_s)
-        objectives = [p.objective_total for _, p, _, _ in runs.values() if p is not None]
-        reference = min(objectives) if objectives else None
-        bounds = [b for _, _, _, b in runs.values() if b is not None and math.isfinite(b)]
-        lower_bound = max(bounds) if bounds else None
-        fast_ms = fast_times_ms(case, 11 if args.quick else 31) if runs["fast"][1] is not None else []
-        for method, (trace, plan, note, _) in runs.items():
-            if method == "milp_monolithic" and plan is not None and plan.gap is not None and plan.gap <= 1e-4:
-                note = note or "proven optimal"
-            timed = method == "fast" and bool(fast_ms)
-            rows.append(
-                {
-                    "mode": "quick" if args.quick else "full",
-                    **row(case, method, trace, plan, note, reference, lower_bound),
-                    "median_ms": round(statistics.median(fast_ms), 2) if timed else None,
-                    "p99_ms": round(float(np.percentile(fast_ms, 99)), 2) if timed else None,
-                }
-            )
-            r = rows[-1]
-            print(
-                f"{r['case']:<20} {r['method']:<16} first {r['time_to_first_s']!s:>8} "
-                f"best {r['time_to_best_s']!s:>8} 1% {r['time_to_within_1pct_s']!s:>8} "
-                f"proven1% {r['time_to_proven_1pct_s']!s:>8} makespan {r['makespan_s']!s:>6} "
-                f"obj {r['objective']!s:>9} gap {r['gap']!s:>7} lb {r['lower_bound']!s:>9} "
-                f"viol {r['violations']!s:>3} median_ms {r['median_ms']!s:>6} "
-                f"p99_ms {r['p99_ms']!s:>6} load {r['load_avg_1m']} {r['note']}",
-                flush=True,
-            )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    # keep the other mode's rows and the cases not rerun, so quick and full results sit side by side
+    runs: dict[str, tuple[Trace, Plan | None, str, float | None]] = {}
+    if case.mono_s > 0:
+        runs["milp_monolithic"] = run("milp", case, case.mono_s)
+    runs["fast"] = run("fast", case, 0.1)
+    runs["combined"] = run("combined", case, case.comb_s)
+    if case.long_comb_s > 0:
+        runs[f"combined_{case.long_comb_s:.0f}s"] = run("combined", case, case.long_comb_s)
+    if case.bound_s > 0:
+        runs["decomposition"] = run("decomposition", case, case.bound_s)
+    objectives = [p.objective_total for _, p, _, _ in runs.values() if p is not None]
+    reference = min(objectives) if objectives else None
+    bounds = [b for _, _, _, b in runs.values() if b is not None and math.isfinite(b)]
+    lower_bound = max(bounds) if bounds else None
+    fast_ms = fast_times_ms(case, 11 if quick else 31) if runs["fast"][1] is not None else []
+    for method, (trace, plan, note, _) in runs.items():
+        if method == "milp_monolithic" and plan is not None and plan.gap is not None and plan.gap <= 1e-4:
+            note = note or "proven optimal"
+        timed = method == "fast" and bool(fast_ms)
+        rows.append(
+            {
+                "mode": "quick" if quick else "full",
+                **row(case, method, trace, plan, note, reference, lower_bound),
+                "median_ms": round(statistics.median(fast_ms), 2) if timed else None,
+                "p99_ms": round(float(np.percentile(fast_ms, 99)), 2) if timed else None,
+            }
+        )
+        r = rows[-1]
+        print(
+            f"{r['case']:<20} {r['method']:<16} first {r['time_to_first_s']!s:>8} "
+            f"best {r['time_to_best_s']!s:>8} 1% {r['time_to_within_1pct_s']!s:>8} "
+            f"proven1% {r['time_to_proven_1pct_s']!s:>8} makespan {r['makespan_s']!s:>6} "
+            f"obj {r['objective']!s:>9} gap {r['gap']!s:>7} lb {r['lower_bound']!s:>9} "
+            f"viol {r['violations']!s:>3} median_ms {r['median_ms']!s:>6} "
+            f"p99_ms {r['p99_ms']!s:>6} load {r['load_avg_1m']} {r['note']}",
+            flush=True,
+        )
+    return rows
+
+
+def save(path: Path, mode: str, case_name: str, rows: list[dict[str, Any]]) -> None:
+    """Replace this mode's rows of the case, keep the rest (quick and full side by side)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
     existing: list[dict[str, Any]] = []
-    if args.out.exists():
-        mode = "quick" if args.quick else "full"
-        rerun = set(args.cases or [r["case"] for r in rows])
+    if path.exists():
         existing = [
-            r
-            for r in json.loads(args.out.read_text())
-            if r.get("mode", "full") != mode or r["case"] not in rerun
+            r for r in json.loads(path.read_text()) if r.get("mode", "full") != mode or r["case"] != case_name
         ]
-    args.out.write_text(json.dumps(existing + rows, indent=1))
-    print(f"wrote {args.out}")
+    path.write_text(json.dumps(existing + rows, indent=1))
+    print(f"wrote {path} ({case_name})", flush=True)
 
 
 if __name__ == "__main__":
