@@ -221,6 +221,11 @@ def decomposition_bound(
     t0 = time.perf_counter()
     if any(nd.vel_ned_m_s != (0.0, 0.0, 0.0) for nd in problem.nodes):
         raise BoundNotApplicable("moving nodes: the reachability windows assume static nodes")
+    base = problem.project(problem.base_pos_ned_m)
+    for nd in problem.nodes:
+        if _min_steps(problem, problem.project(nd.pos_ned_m), base, 2) == 0:
+            # visits after the home step would be possible: the enumeration does not cover them
+            raise BoundNotApplicable(f"node {nd.node_id}: its visit box touches the base's")
     n_u, n_w = len(problem.uavs), len(problem.nodes)
     if n_u**n_w > max_assignments:
         raise BoundNotApplicable(f"{n_u**n_w} assignments of nodes to UAVs exceed {max_assignments}")
