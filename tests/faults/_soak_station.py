@@ -1,0 +1,105 @@
+"""The soak's ground station: the common agent on the lock-step clock, talking MAVLink to ``ampe-sim``.
+
+``python -m tests.faults._soak_station SCENARIO --zenoh EP --vehicle UAV:SYSID:PORT ... --out FILE``
+
+It runs what ``ampe fly`` runs at the base (telemetry, nodes, planner replanning every
+``replan_period_s``, one uplink per UAV, the base radio endpoint and its ledger) with a
+:class:`~protocol.clock.LockstepClockParticipant` as its clock instead of the scaled wall clock,
+so hours of mission time pass as fast as the simulator and the planner allow. It ticks until the
+clock stops, then writes what it did (ticks, replans, uploads) to ``--out`` as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from ground_station.agent.base_radio import BaseRadio
+from ground_station.agent.common import CommonAgent, CommonAgentSettings
+from ground_station.agent.link import UavLink
+from ground_station.ledger import DataLedger
+from protocol.bus import ZenohBus, ZenohSettings
+from protocol.clock import ClockStopped, LockstepClockParticipant
+from protocol.mavlink import open_udp_endpoint
+from protocol.scenario import load_scenario
+
+PARTICIPANT_ID = "station"
+GCS_SYSTEM_ID = 255
+GCS_COMPONENT_ID = 190
+
+
+def _vehicle(text: str) -> tuple[str, int, int]:
+    uav_id, sysid, port = text.split(":")
+    return uav_id, int(sysid), int(port)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="soak-station", description=__doc__)
+    parser.add_argument("scenario", type=Path)
+    parser.add_argument("--zenoh", required=True, help="zenoh router endpoint (the clock and the radio)")
+    parser.add_argument("--vehicle", type=_vehicle, action="append", required=True,
+                        help="UAV:SYSID:GCS_PORT of a vehicle ampe-sim hosts (repeatable)")
+    parser.add_argument("--ledger", type=Path, required=True, help="the base's data ledger file")
+    parser.add_argument("--planner-budget-wall-s", type=float, default=1.0)
+    parser.add_argument("--out", type=Path, required=True, help="JSON file written at the end")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    scenario = load_scenario(args.scenario)
+    bus = ZenohBus.open(ZenohSettings(mode="client", connect_endpoints=(args.zenoh,)))
+    links = {
+        uav_id: UavLink(uav_id, open_udp_endpoint(connect=("127.0.0.1", port), system_id=GCS_SYSTEM_ID,
+                                                  component_id=GCS_COMPONENT_ID), target_system=sysid)
+        for uav_id, sysid, port in args.vehicle
+    }
+    ledger = DataLedger(args.ledger)
+    clock = LockstepClockParticipant(bus, PARTICIPANT_ID, join_timeout_s=60.0)
+    radio = BaseRadio(bus, ledger, node_ids=[n.id for n in scenario.nodes], pos_ned_m=scenario.base.pos_ned_m,
+                      now_s=clock.now_s)
+    settings = CommonAgentSettings(planner_budget_wall_s=args.planner_budget_wall_s,
+                                   acceptance_radius_m=2.0 * scenario.planner.d_wp_m)
+    agent = CommonAgent(scenario, links, clock=clock, bus=bus, ledger=ledger, settings=settings, start_s=1.0)
+    ticks = 0
+    stopped = ""
+    try:
+        while True:
+            clock.sleep_until(agent.next_tick_s)
+            agent.step()
+            ticks += 1
+    except ClockStopped as stop:
+        stopped = stop.reason
+    finally:
+        agent.close()
+        radio.close()
+        for link in links.values():
+            link.close()
+        clock.close()
+        bus.close()
+        ledger.close()
+    records = agent.planner.records
+    result = {
+        "ticks": ticks,
+        "stopped": stopped,
+        "t_s": clock.now_s(),
+        "replans": len(records),
+        "replans_adopted": sum(1 for r in records if r.adopted),
+        "uploads": {u: sum(1 for r in up.records if r.result == "success")
+                    for u, up in agent.uplinks.items()},
+        "uploads_failed": {u: sum(1 for r in up.records if r.result != "success")
+                           for u, up in agent.uplinks.items()},
+        "telemetry_messages": {u: t.messages for u, t in agent.telemetry.uavs.items()},
+        "delivered": list(ledger.delivered_ids()),
+    }
+    args.out.write_text(json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
