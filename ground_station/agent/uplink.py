@@ -184,12 +184,13 @@ class UplinkReactor(Reactor):
         self._now_s = clock.now_s
         self._lead_s = lead_s
         self._max_attempts = max_attempts
+        self._protocol_clock: Clock = protocol_clock or WallClock()
         self.client = MissionUplinkClient(
             link.mission_port,
             target_system=link.target_system,
             target_component=link.target_component,
             settings=settings,
-            clock=protocol_clock or WallClock(),
+            clock=self._protocol_clock,
         )
         self.compact = (
             None
@@ -199,7 +200,7 @@ class UplinkReactor(Reactor):
                 target_system=link.target_system,
                 target_component=COMPANION_COMPONENT_ID,
                 settings=compact,
-                clock=protocol_clock or WallClock(),
+                clock=self._protocol_clock,
             )
         )
         self._time_scale = time_scale
@@ -529,18 +530,25 @@ class UplinkReactor(Reactor):
         return self._command(_CMD_DO_SET_MODE, mode_params)
 
     def _command(self, command: int, params: tuple[float, ...]) -> bool:
-        """COMMAND_LONG until its COMMAND_ACK comes (retried on the uplink's RTO); True if accepted."""
+        """COMMAND_LONG until its COMMAND_ACK comes (retried on the uplink's RTO); True if accepted.
+
+        Each attempt waits one RTO in all: other messages on the mission port (MISSION_CURRENT,
+        the ACKs of stream-rate requests) do not extend the wait."""
         mav = self._link.endpoint.mav
         port = self._link.mission_port
         p = (*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)[:7]
+        rtt = self.client.rtt if self.compact is None else self.compact.rtt
         for attempt in range(4):
             self._link.send(
                 mav.command_long_encode(
                     self._link.target_system, self._link.target_component, command, attempt, *p
                 )
             )
-            rtt = self.client.rtt if self.compact is None else self.compact.rtt
-            while (msg := port.recv(rtt.rto_s())) is not None:
+            deadline_s = self._protocol_clock.now_s() + rtt.rto_s()
+            while (left_s := deadline_s - self._protocol_clock.now_s()) > 0.0:
+                msg = port.recv(left_s)
+                if msg is None:
+                    break
                 if msg.get_type() == "COMMAND_ACK" and msg.command == command:
                     return bool(msg.result == _RESULT_ACCEPTED)
         return False
