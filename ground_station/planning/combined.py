@@ -4,7 +4,8 @@
    goals, so fresh node positions are planned without waiting for the MILP).
 2. Decomposition: routing candidates (exact for small problems, LNS for large), each
    grounded, then timed by the per-UAV LPs of :mod:`timing` (the thesis MILP with its
-   binaries fixed around the route); with data flow the custody comes from the greedy
+   binaries fixed around the route), re-timed in one LP with the anti-collision boxes when
+   the UAVs so timed come too close; with data flow the custody comes from the greedy
    ferry schedule when it satisfies 5.34-5.43, else from the corridor MILP with data flow.
 3. For small problems, when the time limit leaves room for it, the enumeration of
    :mod:`optimality`: a proven lower bound by decomposition and the best plan it meets.
@@ -28,7 +29,7 @@ from ground_station.planning.optimality import BoundNotApplicable, decomposition
 from ground_station.planning.problem import PlanningProblem
 from ground_station.planning.routing import Routing, exact_applicable, exact_candidates, heuristic_routing
 from ground_station.planning.schedule import Schedule, objective_terms, schedule_to_plan
-from ground_station.planning.timing import TimingCache, time_routing
+from ground_station.planning.timing import TimingCache, time_jointly, time_routing
 from ground_station.planning.validate import validate_plan
 from protocol.plan import Plan
 
@@ -132,16 +133,17 @@ class CombinedPlanner:
             g = ground(problem, cand)
             if isinstance(g, GroundingFailure):
                 continue
-            g_valid = not validate_plan(schedule_to_plan(problem, g, method=self.method), problem)
+            g_valid = self._valid(problem, g)
             if g_valid:
                 offer(g)
             timed = time_routing(problem, g, cache=cache, deadline=deadline - 0.05)
-            if timed is not None and not validate_plan(
-                schedule_to_plan(problem, timed, method=self.method), problem
-            ):
+            if timed is not None and not self._valid(problem, timed):
+                # the UAVs timed one by one come too close: one LP with the anti-collision boxes
+                timed = time_jointly(problem, timed)
+            if timed is not None and self._valid(problem, timed):
                 offer(timed)
             elif g_valid and time.perf_counter() < deadline:
-                # anti-collision or data flow not met by the per-UAV timing: the corridor MILP
+                # data flow (or separation) not met by the timing LPs: the corridor MILP
                 got = self._corridor(problem, g, deadline)
                 if got is not None:
                     offer(got)
@@ -176,6 +178,9 @@ class CombinedPlanner:
         return schedule_to_plan(
             problem, sched, method=self.method, plan_id=count[0] + 1, gap=gap, solve_time_s=elapsed()
         )
+
+    def _valid(self, problem: PlanningProblem, sched: Schedule) -> bool:
+        return not validate_plan(schedule_to_plan(problem, sched, method=self.method), problem)
 
     def _enumerate(
         self, problem: PlanningProblem, end: float, offer: Callable[[Schedule, float | None], bool]

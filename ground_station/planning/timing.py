@@ -21,7 +21,7 @@ import highspy
 import numpy as np
 
 from ground_station.planning.kinematics import VISIT_BOX_USE, fit_leg
-from ground_station.planning.milp import Corridor, MilpModel, MilpParts
+from ground_station.planning.milp import Corridor, MilpModel, MilpParts, corridor_around
 from ground_station.planning.problem import PlanningProblem
 from ground_station.planning.schedule import BASE, Schedule, UavSchedule, deliveries_after, objective_terms
 
@@ -362,3 +362,43 @@ def time_routing(
         return None
     uavs = tuple(best_pick[u.uav_id].schedule for u in ref.uavs)
     return Schedule(uavs=uavs, transfers=deliveries_after(problem, uavs))
+
+
+def time_jointly(problem: PlanningProblem, timed: Schedule) -> Schedule | None:
+    """The fleet's paths re-timed in one LP with the MILP's anti-collision boxes (5.21-5.24).
+
+    Every binary of the thesis MILP is fixed from ``timed`` (independently timed UAVs, which
+    may come too close): visit and home steps, each step's speed sector, and per UAV pair and
+    step before either is home the separating axis and side — the one with the most room in
+    ``timed``, so a pair that is too close is pushed apart along it. What is left is an LP
+    over all UAVs' positions and velocities: the least-acceleration separated paths for these
+    routes and sides, or None when they cannot be separated so.
+    """
+    ref = corridor_around(
+        problem, timed, window_steps=0, sector_spread=0, sector_steps=0, collision_margin_m=-math.inf
+    )
+    finish = {u.uav_id: u.finish_step for u in timed.uavs}
+    sides = {
+        key: side
+        for key, side in (ref.collision_sides or {}).items()
+        if key[2] < min(finish[key[0]], finish[key[1]])
+    }
+    corridor = replace(ref, con_steps=None, collision_sides=sides, finish_lo=finish)
+    model = MilpModel(problem, parts=MilpParts(data_flow=False), corridor=corridor)
+    lp = model.lp.highs_lp()
+    lp.integrality_ = [highspy.HighsVarType.kContinuous] * lp.num_col_
+    lower = np.asarray(lp.col_lower_)
+    home_w = len(problem.nodes)
+    for (_p, _i, w), col in model.ix.bwp.items():
+        if w == home_w:
+            lower[col] = 1.0  # home from the finish step on, as in ``timed``
+    lp.col_lower_ = lower
+    h = highspy.Highs()
+    h.silent()
+    h.setOptionValue("threads", 1)
+    h.passModel(lp)
+    h.run()
+    if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+        return None
+    sched = model.schedule_from_solution(np.round(np.asarray(h.getSolution().col_value), 9))
+    return Schedule(uavs=sched.uavs, transfers=deliveries_after(problem, sched.uavs))

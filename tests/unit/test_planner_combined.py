@@ -19,6 +19,9 @@ from ground_station.planning import (
     make_problem,
     validate_plan,
 )
+from ground_station.planning.fast import ground
+from ground_station.planning.schedule import Schedule, objective_terms, schedule_to_plan
+from ground_station.planning.timing import time_jointly, time_routing
 from protocol.plan import Plan
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
@@ -127,3 +130,26 @@ def test_combined_proves_a_two_uav_optimum_by_decomposition_alone() -> None:
     assert validate_plan(plan, problem) == []
     assert plan.gap is not None and plan.gap <= 1e-6
     assert plan.objective_total == pytest.approx(optimum.objective_total, rel=1e-6)
+
+
+def test_joint_timing_separates_crossing_routes_timed_one_by_one() -> None:
+    problem = make_problem(
+        nodes={"n1": (700.0, 500.0, -100.0), "n2": (700.0, -500.0, -100.0)},
+        uavs={"u1": (-60.0, -60.0, -100.0), "u2": (-60.0, 60.0, -100.0)},
+        horizon_steps=30,
+    )
+    grounded = ground(problem, {"u1": ("n1",), "u2": ("n2",)})
+    assert isinstance(grounded, Schedule)
+    alone = time_routing(problem, grounded)
+    assert alone is not None
+    # the premise: timed one by one, the crossing UAVs come inside each other's box
+    assert {v.constraint for v in validate_plan(schedule_to_plan(problem, alone, method="t"), problem)} == {
+        "anti_collision"
+    }
+    joint = time_jointly(problem, alone)
+    assert joint is not None
+    assert validate_plan(schedule_to_plan(problem, joint, method="t"), problem) == []
+    assert [u.visits for u in joint.uavs] == [u.visits for u in alone.uavs]
+    # separation costs acceleration: never cheaper than the unconstrained timing
+    total = sum(objective_terms(problem, joint).values())
+    assert total >= sum(objective_terms(problem, alone).values()) - 1e-6
