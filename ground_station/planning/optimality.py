@@ -12,8 +12,9 @@ bound with home at F; the least ``gamma * max_p F_p + sum_p L_p(S_p, F_p)`` over
 is then a lower bound on every plan's objective, with or without data flow (whose parts add
 constraints, not costs). The same enumeration rounds each leaf's relaxed velocities to
 sectors and solves the LP again, a feasible path per leaf, so the best combination is also a
-plan (checked by the validator: anti-collision is not in the per-UAV model); its objective
-and the bound make a proven gap.
+plan (checked by the validator: anti-collision is not in the per-UAV model; paths that come
+too close are re-timed jointly with the anti-collision boxes); its objective and the bound
+make a proven gap.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import numpy as np
 
 from ground_station.planning.problem import PlanningProblem
 from ground_station.planning.schedule import Schedule, deliveries_after, objective_terms, schedule_to_plan
-from ground_station.planning.timing import TimedUav, UavTimingModel
+from ground_station.planning.timing import TimedUav, UavTimingModel, time_jointly
 from ground_station.planning.validate import validate_plan
 
 
@@ -170,6 +171,10 @@ def _lower_bound(problem: PlanningProblem, tables: _Tables) -> tuple[float, list
     return best, arg
 
 
+def _valid(problem: PlanningProblem, sched: Schedule) -> bool:
+    return not validate_plan(schedule_to_plan(problem, sched, method="decomposition"), problem)
+
+
 def _best_plan(problem: PlanningProblem, tables: _Tables) -> tuple[float, Schedule | None]:
     """The best valid combination of per-UAV paths (the validator checks anti-collision)."""
     gamma = problem.params.gamma_finish
@@ -192,11 +197,14 @@ def _best_plan(problem: PlanningProblem, tables: _Tables) -> tuple[float, Schedu
             if total >= best_obj - 1e-9:
                 continue
             uavs = tuple(t.schedule for t in chosen)
-            sched = Schedule(uavs=uavs, transfers=deliveries_after(problem, uavs))
-            if validate_plan(schedule_to_plan(problem, sched, method="decomposition"), problem):
-                continue  # e.g. the UAVs' paths collide: not a plan
-            best_obj = float(sum(objective_terms(problem, sched).values()))
-            best_sched = sched
+            got: Schedule | None = Schedule(uavs=uavs, transfers=deliveries_after(problem, uavs))
+            if got is not None and not _valid(problem, got):
+                got = time_jointly(problem, got)  # the paths collide: separated in one LP
+            if got is None or not _valid(problem, got):
+                continue
+            obj = float(sum(objective_terms(problem, got).values()))
+            if obj < best_obj:
+                best_obj, best_sched = obj, got
     return best_obj, best_sched
 
 
