@@ -41,9 +41,10 @@ class ReplanThresholds:
     """When an observation makes the current plan stale (thesis 8.3, 9.1, 9.2).
 
     ``node_moved_m``: a node is farther than this from where the plan meets it;
-    ``behind_s``: a UAV is more than this behind its planned position (distance over the
-    planned speed); ``battery_margin_01``: the propulsion battery is below the plan's
-    prediction by more than this fraction of its capacity; ``missed_s``: a node is still not
+    ``behind_s``: a UAV is more than this behind its plan, along its path
+    (:func:`behind_plan_s`; a UAV ahead of it is not late); ``battery_margin_01``: the
+    propulsion battery is below the plan's prediction by more than this fraction of its
+    capacity; ``missed_s``: a node is still not
     collected this long after the plan's meeting with it (its UAV cut the corner and passed
     out of radio range, so the plan, which has it collected by then, no longer holds). A
     collected node is always an event.
@@ -53,7 +54,7 @@ class ReplanThresholds:
     """
 
     node_moved_m: float = 50.0
-    behind_s: float = 10.0
+    behind_s: float = 12.0
     battery_margin_01: float = 0.05
     missed_s: float = 15.0
 
@@ -274,11 +275,11 @@ class FleetView:
                 out.append(PlanEvent(kind=EventKind.MISSED, text=text))
             if fix_t_s > up.finish_s:
                 continue
-            planned, speed_m_s, predicted_j = planned_at(up, fix_t_s)
-            off_m = float(np.linalg.norm(np.asarray(u.state.pos_ned_m[:2]) - planned[:2]))
-            if speed_m_s > 1.0 and off_m / speed_m_s > thresholds.behind_s:
-                text = f"{up.uav_id} is {off_m / speed_m_s:.0f} s off its planned position"
-                out.append(PlanEvent(kind=EventKind.BEHIND, text=text, delay_s=off_m / speed_m_s))
+            _, _, predicted_j = planned_at(up, fix_t_s)
+            lag_s = behind_plan_s(up, fix_t_s, u.state.pos_ned_m)
+            if lag_s > thresholds.behind_s:
+                text = f"{up.uav_id} is {lag_s:.0f} s behind its plan"
+                out.append(PlanEvent(kind=EventKind.BEHIND, text=text, delay_s=lag_s))
             margin_j = thresholds.battery_margin_01 * self._capacity_j[up.uav_id]
             if u.state.battery_propulsion_j < predicted_j - margin_j:
                 text = (
@@ -287,6 +288,35 @@ class FleetView:
                 )
                 out.append(PlanEvent(kind=EventKind.BATTERY, text=text))
         return out
+
+
+ON_PATH_M = 150.0
+"""A UAV this close to its planned path is on it (a corner cut, a gust); farther, it is off it."""
+_LAG_WINDOW_S = (-180.0, 30.0)  # where on the plan's clock a UAV is looked for, around its fix
+
+
+def behind_plan_s(up: UavPlan, t_s: float, pos_ned_m: Vec3) -> float:
+    """How many seconds the UAV at ``pos_ned_m`` at ``t_s`` is behind its plan (< 0: ahead).
+
+    Along the path: the plan's time at the point of the path nearest the UAV (within
+    ``_LAG_WINDOW_S`` of ``t_s``, a point nearer in time preferred by 1 m per s), so a UAV that
+    cuts a corner or flies beside its path is not late for it. A UAV farther than
+    ``ON_PATH_M`` from its path is late by its distance to the planned position over the
+    planned speed."""
+    t0 = max(up.path[0].t_s, t_s + _LAG_WINDOW_S[0])
+    t1 = min(up.path[-1].t_s, t_s + _LAG_WINDOW_S[1])
+    here = np.asarray(pos_ned_m[:2], dtype=float)
+    if t1 > t0:
+        times = np.arange(t0, t1 + 0.5, 1.0)
+        ts = np.array([sm.t_s for sm in up.path])
+        xy = np.array([sm.pos_ned_m[:2] for sm in up.path])
+        pts = np.stack([np.interp(times, ts, xy[:, 0]), np.interp(times, ts, xy[:, 1])], axis=1)
+        dist_m = np.linalg.norm(pts - here, axis=1)
+        k = int(np.argmin(dist_m + np.abs(times - t_s)))
+        if dist_m[k] <= ON_PATH_M:
+            return float(t_s - times[k])
+    planned, speed_m_s, _ = planned_at(up, t_s)
+    return float(np.linalg.norm(here - planned[:2])) / max(speed_m_s, 1.0)
 
 
 def planned_at(up: UavPlan, t_s: float) -> tuple[np.ndarray, float, float]:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from ground_station.agent.fleet_view import EventKind, FleetView, ReplanThresholds, planned_at
+from ground_station.agent.fleet_view import EventKind, FleetView, ReplanThresholds, behind_plan_s, planned_at
 from ground_station.agent.link import TlogWriter, UavLink
 from ground_station.agent.planner import fleet_at_start, worth_adopting
 from ground_station.agent.telemetry import TelemetryReactor, state_timeline
@@ -387,3 +387,22 @@ def test_the_next_plan_starts_where_each_uav_will_be_when_it_is_on_board(scenari
     assert math.dist(flying.pos_ned_m, (ahead[0], ahead[1] + 30.0, ahead[2])) < 1e-6
     loitering = fleet.uavs["uav2"].state
     assert loitering is not None and by_id["uav2"].pos_ned_m == loitering.pos_ned_m
+
+
+def test_lag_is_measured_along_the_path(scenario: Scenario) -> None:
+    """A UAV 100 m beside its path at the planned time is on time (a corner cut, a gust), one where
+    the plan was 30 s ago is 30 s behind, one where it will be in 20 s is 20 s ahead (not late);
+    400 m off the path it is late by its distance to the planned position over the planned speed."""
+    up = _plan_for(scenario).uav("uav1")
+    t_s = 60.0
+
+    def at(t: float, east_m: float = 0.0) -> tuple[float, float, float]:
+        p = planned_at(up, t)[0]
+        return (float(p[0]), float(p[1]) + east_m, float(p[2]))
+
+    assert abs(behind_plan_s(up, t_s, at(t_s, east_m=100.0))) < 6.0
+    assert abs(behind_plan_s(up, t_s, at(t_s - 30.0)) - 30.0) < 1.5
+    assert abs(behind_plan_s(up, t_s, at(t_s + 20.0)) + 20.0) < 1.5
+    far = at(t_s, east_m=400.0)
+    speed_m_s = planned_at(up, t_s)[1]
+    assert math.isclose(behind_plan_s(up, t_s, far), math.dist(far[:2], at(t_s)[:2]) / speed_m_s)
