@@ -167,25 +167,25 @@ def run_soak(scenario: Path, work: Path, *, until_s: float, planner_method: str 
         step_s=SIM_STEP_S, until_s=until_s, expected_participants=("sim", "station"),
         participant_timeout_s=30.0, start_timeout_s=READY_TIMEOUT_S))
     procs: dict[str, subprocess.Popen[str]] = {}
+    logs = {name: (work / f"{name}.log").open("w") for name in ("sim", "station")}
     gcs_port, companion_port = _free_port_grids(len(uav_ids))
     try:
         # The clock first: the simulator and the station block in their join until it releases both.
         master.start()
-        sim_log = work / "sim.log"
         procs["sim"] = subprocess.Popen(
             [SIM_PROGRAM, "run", str(soak_path), *[a for u in uav_ids for a in ("--uav", u)],
              "--sysid-base", "1", "--gcs-port", str(gcs_port), "--companion-port", str(companion_port),
              "--fast", "--lockstep", "sim", "--zenoh-connect", endpoint],
-            cwd=REPO, stdout=subprocess.PIPE, stderr=sim_log.open("w"), text=True, start_new_session=True)
+            cwd=REPO, stdout=subprocess.PIPE, stderr=logs["sim"], text=True, start_new_session=True)
         station_out = work / "station.json"
         vehicles = [f"{u}:{1 + k}:{gcs_port + PORT_STRIDE * k}" for k, u in enumerate(uav_ids)]
         procs["station"] = subprocess.Popen(
             [sys.executable, "-m", "tests.faults._soak_station", str(soak_path), "--zenoh", endpoint,
              "--ledger", str(work / "ledger.jsonl"), "--out", str(station_out),
              *[a for v in vehicles for a in ("--vehicle", v)]],
-            cwd=REPO, stdout=subprocess.DEVNULL, stderr=(work / "station.log").open("w"), text=True,
+            cwd=REPO, stdout=subprocess.DEVNULL, stderr=logs["station"], text=True,
             start_new_session=True)
-        _ready_event(procs["sim"], sim_log)
+        _ready_event(procs["sim"], work / "sim.log")
         watched = {name: psutil.Process(p.pid) for name, p in procs.items()}
         samples: list[Sample] = []
         wall0 = time.monotonic()
@@ -219,6 +219,8 @@ def run_soak(scenario: Path, work: Path, *, until_s: float, planner_method: str 
                 proc.wait(timeout=10.0)
         master.close()
         bus.close()
+        for file in logs.values():
+            file.close()
 
 
 def growth(samples: tuple[Sample, ...], *, warmup_s: float) -> dict[str, Growth]:
