@@ -22,7 +22,9 @@ run folder and the vehicles only:
   again, a changed one may go as a partial write); a vehicle that does not hold the current
   plan's mission (the crash came between adopting a plan and uploading it, or mid-upload)
   gets it again;
-* the fleet's positions, batteries and modes from fresh telemetry.
+* the fleet's positions, batteries and modes from fresh telemetry; a vehicle that does not
+  answer within ``lost_after_s`` of mission time (lost while the station was down) starts
+  from its last fix on record and is declared lost ``lost_after_s`` later, as in flight.
 
 Not recovered: a node collected while the station was down is known only once its
 companion's custody report or its delivery to the base comes in (the reports sent meanwhile
@@ -95,6 +97,7 @@ class Recovery:
     collected: dict[str, str]
     missions: dict[str, str] = field(default_factory=dict)  # uav -> how its mission checked out
     reuploads: list[str] = field(default_factory=list)  # UAVs not holding the current plan's mission
+    silent: list[str] = field(default_factory=list)  # UAVs that did not answer the restart
 
 
 class Station:
@@ -137,8 +140,13 @@ class Station:
         bus: ZenohBus | None = None
         ledger: DataLedger | None = None
         try:
-            fresh = _fresh_telemetry(scenario, links, first_fix_timeout_s)
-            first_s = max(t.t_s for t in fresh.values())
+            # A restarted station does not wait on a vehicle that stays silent (lost meanwhile)
+            # longer than it takes to call one lost; a fresh start waits for every vehicle.
+            wait_s = first_fix_timeout_s
+            if recover and clock is not None:
+                wait_s = min(wait_s, settings.lost_after_s / clock.real_time_factor)
+            fresh = _fresh_telemetry(scenario, links, wait_s, all_needed=not recover)
+            first_s = max(t.t_s for t in fresh.values() if _complete(t))
             if clock is None:
                 clock = ScaledWallClock(real_time_factor, now_s=first_s)
             bus = ZenohBus.open(ZenohSettings(mode="client", connect_endpoints=(wiring.zenoh_endpoint,)))
@@ -169,7 +177,8 @@ class Station:
             raise
         station = cls(run_dir, agent, links, bus, ledger, radio)
         if recover:
-            station.recovery = station._recover(clock.now_s())
+            silent = sorted(u for u, t in fresh.items() if not _complete(t))
+            station.recovery = station._recover(clock.now_s(), silent)
         return station, clock
 
     # --- running ------------------------------------------------------------------------------
@@ -213,7 +222,7 @@ class Station:
 
     # --- recovery -----------------------------------------------------------------------------
 
-    def _recover(self, now_s: float) -> Recovery:
+    def _recover(self, now_s: float, silent: list[str]) -> Recovery:
         loaded = station_state.load(self.run_dir)
         agent = self.agent
         deliveries = len(self.ledger.deliveries())
@@ -221,7 +230,7 @@ class Station:
             _log.warning("restart: no saved station state in %s; starting afresh", self.run_dir)
             return Recovery(
                 restarted_s=now_s, plan_id=None, plans=0, replans=0, uploads=0,
-                ledger_deliveries=deliveries, collected={},
+                ledger_deliveries=deliveries, collected={}, silent=silent,
             )  # fmt: skip
         state, plans = loaded
         _restore(agent, state, plans)
@@ -233,14 +242,22 @@ class Station:
             uploads=len(state.uplinks),
             ledger_deliveries=deliveries,
             collected=dict(state.collected_by),
+            silent=silent,
         )
-        uav_ids = list(agent.uplinks)
+        for uav_id in silent:
+            # Last known fix of a vehicle that did not answer: it counts as lost once silent for
+            # ``lost_after_s`` from now, and the planner then gives its nodes to the others.
+            fix = state.last_fixes.get(uav_id)
+            if fix is not None:
+                agent.fleet.observe_uav(fix, mode="?", mission_seq=-1, mission_state=0)
+        uav_ids = [u for u in agent.uplinks if u not in silent]
         with ThreadPoolExecutor(max_workers=len(uav_ids)) as pool:
             downloads = dict(
                 zip(uav_ids, pool.map(lambda u: agent.uplinks[u].client.download(), uav_ids), strict=True)
             )
         current = agent.planner.current
-        for uav_id, uplink in agent.uplinks.items():
+        for uav_id in uav_ids:
+            uplink = agent.uplinks[uav_id]
             verdict = check_mission(state.missions.get(uav_id), downloads[uav_id])
             recovery.missions[uav_id] = verdict.text
             if verdict.held is not None:
@@ -334,10 +351,16 @@ def _open_links(scenario: Scenario, wiring: StationWiring, run_dir: Path) -> dic
     return links
 
 
+def _complete(t: UavTelemetry) -> bool:
+    """The vehicle has reported its position and its mission item."""
+    return t.pos_ned_m is not None and t.have_global and t.mission_seq >= 0
+
+
 def _fresh_telemetry(
-    scenario: Scenario, links: dict[str, UavLink], timeout_s: float
+    scenario: Scenario, links: dict[str, UavLink], timeout_s: float, *, all_needed: bool
 ) -> dict[str, UavTelemetry]:
-    """Heartbeat every link until each vehicle has reported its position and its mission item;
+    """Heartbeat every link until each vehicle has reported its position and its mission item
+    (for ``timeout_s`` wall at most: then at least one must have, or all if ``all_needed``);
     the telemetry so folded (the agent's telemetry reactor starts from the next messages)."""
     deadline = time.monotonic() + timeout_s
     seen = {
@@ -348,16 +371,14 @@ def _fresh_telemetry(
         )
         for u in scenario.uavs
     }
-
-    def complete(t: UavTelemetry) -> bool:
-        return t.pos_ned_m is not None and t.have_global and t.mission_seq >= 0
-
-    while not all(complete(t) for t in seen.values()):
+    while not all(_complete(t) for t in seen.values()):
         if time.monotonic() > deadline:
-            missing = sorted(u for u, t in seen.items() if not complete(t))
-            raise StationError(
-                f"no position and mission item from {', '.join(missing)} within {timeout_s:.0f} s wall"
-            )
+            missing = sorted(u for u, t in seen.items() if not _complete(t))
+            if all_needed or len(missing) == len(seen):
+                raise StationError(
+                    f"no position and mission item from {', '.join(missing)} within {timeout_s:.0f} s wall"
+                )
+            break
         for uav_id, link in links.items():
             link.send(link.endpoint.mav.heartbeat_encode(6, 8, 0, 0, 4))  # GCS, no autopilot, active
             link.wait_received(link.received + 1, 0.05)

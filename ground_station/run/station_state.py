@@ -4,9 +4,9 @@
 (each one in ``plans/plan-<k>.json``) and which is current, the nodes left out of reach, who
 collected which node, every replan and upload record (so counters and plan ids go on), and
 per UAV the last mission the vehicle confirmed holding: the plan it came from, its length and
-CRC-32. The fleet's positions, batteries and modes are not
-kept: they come fresh from telemetry after a restart. The data ledger keeps itself
-(``ledger.jsonl``, :mod:`ground_station.ledger`).
+CRC-32. The fleet's positions, batteries and modes come fresh from telemetry after a
+restart; each UAV's last fix is kept only for a vehicle that stays silent then. The data
+ledger keeps itself (``ledger.jsonl``, :mod:`ground_station.ledger`).
 
 Every write is atomic: the JSON goes to a temporary file in the same folder, is forced to
 disk, and replaces the old file by ``os.replace``, whose directory entry is forced to disk
@@ -27,6 +27,7 @@ from ground_station.agent.common import CommonAgent
 from ground_station.agent.planner import ReplanRecord
 from ground_station.agent.uplink import UplinkRecord
 from protocol.errors import InputError
+from protocol.fleet import UavState
 from protocol.mission import mission_crc32
 from protocol.plan import Plan, plan_from_json, plan_to_json
 
@@ -58,6 +59,9 @@ class StationState:
     missions: dict[str, HeldMission] = field(default_factory=dict)
     replans: tuple[ReplanRecord, ...] = ()
     uplinks: tuple[UplinkRecord, ...] = ()
+    last_fixes: dict[str, UavState] = field(default_factory=dict, compare=False)
+    """Each UAV's latest fix when the state was saved: only for a vehicle that stays silent
+    after a restart (the others report afresh); not a change worth a save by itself."""
 
 
 _STATE_ADAPTER: TypeAdapter[StationState] = TypeAdapter(StationState)
@@ -106,6 +110,7 @@ def capture(agent: CommonAgent) -> StationState:
         missions=missions,
         replans=tuple(planner.records),
         uplinks=tuple(r for u in agent.uplinks.values() for r in u.records),
+        last_fixes={u: v.state for u, v in agent.fleet.uavs.items() if v.state is not None},
     )
 
 

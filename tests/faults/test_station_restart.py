@@ -42,13 +42,16 @@ def test_a_restarted_station_continues_the_plan_and_counts_every_message_once(tm
     recovery = station["restarts"][0]
     assert recovery["restarted_s"] - crashed_s >= RESTART_AFTER_S - 1.0, recovery
 
+    assert recovery["plan_id"] is not None and recovery["collected"], (
+        f"kill before a plan and a collection: {info}"
+    )
+    # The records from before the kill are all there: same plan, same replans and uploads.
     before = [r for r in summary["replans"] if r["collected_s"] <= crashed_s]
     plans_before = [r["plan_id"] for r in before if r["adopted"]]
-    assert plans_before and recovery["collected"], f"kill came before a plan and a collection: {info}"
-    assert recovery["plan_id"] == plans_before[-1] and recovery["plans"] == len(plans_before), info
-    assert recovery["replans"] == len(before), info
+    assert len(before) == recovery["replans"] and plans_before, f"replan records lost in the restart: {info}"
+    assert plans_before[-1] == recovery["plan_id"] and len(plans_before) == recovery["plans"], info
     uploads_before = [u for u in summary["uplinks"] if u["finished_s"] <= crashed_s]
-    assert recovery["uploads"] == len(uploads_before), (recovery, uploads_before)
+    assert len(uploads_before) == recovery["uploads"], (recovery, uploads_before)
     for uav_id, verdict in recovery["missions"].items():
         assert verdict.startswith("verified") or uav_id in recovery["reuploads"], recovery
 
