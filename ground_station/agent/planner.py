@@ -13,12 +13,16 @@ worker thread with a wall-time budget, and its plan is collected ``latency_ticks
 Work is due on the replan period and on events (:class:`ReplanThresholds`): a node moved
 away from where the plan meets it, a UAV behind its plan, a battery below the plan's
 prediction, a node collected, a node passed without being collected. A plan made after a
-moved node, a low battery or a missed node always replaces
-the current one; any other replaces it only when it changes who flies or what is out of reach,
-or finishes earlier than the current plan now can by ``improvement_s`` when each UAV keeps its
-nodes, and by ``reassign_gain_s`` when a node changes UAV (:func:`worth_adopting`: a UAV a
-little behind its plan does not hand its nodes back and forth); after a UAV fell behind, a plan
-that keeps every UAV's route is adopted as it is, retimed from where the UAVs are.
+moved node, a low battery or a missed node always replaces the current one; any other
+replaces it only when it changes who flies or what is out of reach, or finishes earlier than
+the current plan now can by ``improvement_s`` when each UAV keeps its nodes, and by
+``reassign_gain_s`` when a node changes UAV (:func:`worth_adopting`: a UAV a little behind its
+plan does not hand its nodes back and forth); after a UAV fell behind, a plan that keeps every
+UAV's route is adopted as it is, retimed from where the UAVs are.
+
+Plans are timed on the vehicles' clock (:meth:`FleetView.vehicle_time_s`), the one the
+companions fly by, and start ``start_lead_s`` after the latest fixes, when they are about on
+the vehicles (:func:`fleet_at_start`).
 """
 
 from __future__ import annotations
