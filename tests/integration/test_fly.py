@@ -14,6 +14,7 @@ import psutil
 import pytest
 
 from protocol.mission import read_qgc_plan, read_wpl
+from tests.integration._helpers.custody import assert_custody_balanced
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIO = REPO / "scenarios" / "thesis_static.toml"
@@ -91,6 +92,7 @@ def test_fly_thesis_static_to_completion(tmp_path: Path) -> None:
     for plot in ("paths", "battery", "planner_times"):
         assert (out / "plots" / f"{plot}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (out / "ledger.jsonl").exists()
+    assert_custody_balanced(summary)  # collected = delivered + still held, by message id
 
 
 @pytest.mark.sitl
