@@ -1,12 +1,11 @@
 """``ampe fly`` with the companions: every node's data reaches the base station's ledger.
 
 Scenario ``scenarios/thesis_static.toml`` (two X-8s, four static 10 Mbit nodes, base at the
-origin) at the default 10x real time, for at most the scenario's 450 s of mission time (a UAV
-that falls behind its timed plan makes the planner hand nodes over, which costs time): 25-50 s
-wall on a loaded two-core host; the test allows 240 s. Real pieces throughout: ``ampe-sim`` (the
-vehicles and the world's node radio stations), one ``ampe-link`` per UAV, one ``ampe-companion``
-per UAV (NMPC in GUIDED, data reactor on the simulated radio) and the ground station's agent with
-its base radio and ledger.
+origin) at the default 10x real time, for at most the scenario's 450 s of mission time (the
+mission takes about 200 s of it): 25-50 s wall on a loaded two-core host; the test allows 240 s.
+Real pieces throughout: ``ampe-sim`` (the vehicles and the world's node radio stations), one
+``ampe-link`` per UAV, one ``ampe-companion`` per UAV (NMPC in GUIDED, data reactor on the
+simulated radio) and the ground station's agent with its base radio and ledger.
 """
 
 from __future__ import annotations
@@ -42,7 +41,6 @@ def _companions_of(proc: subprocess.Popen[bytes]) -> list[psutil.Process]:
 
 
 @pytest.mark.sitl
-@pytest.mark.slow  # flaky: a UAV behind its timed plan can leave the mission unfinished at 450 s
 @pytest.mark.timeout(240)
 def test_fly_delivers_every_nodes_data_through_the_companions(tmp_path: Path) -> None:
     """Scenario thesis_static.toml: the mission completes; the ledger holds exactly one
