@@ -87,6 +87,10 @@ class Daemon:
             "nmpc_healthy": self.mpc.healthy, "nmpc": self.mpc.stats.summary(),
             "overruns": len(self.agent.overruns),
         }
+        entry = self.mpc.reference_entry
+        if entry is not None:
+            out["reference_entry"] = {"t_s": entry.t_s, "pos_ned_m": list(entry.pos_ned_m),
+                                      "vel_ned_m_s": list(entry.vel_ned_m_s)}
         if self.resources.last is not None:
             r = self.resources.last
             out["resources"] = {"energy_available_j": r.energy_available_j,

@@ -50,6 +50,7 @@ from companion.daemon.timelines import (
     observation,
     vec3,
 )
+from companion.nmpc.flyable import EntryState
 from companion.nmpc.types import AircraftState, AttitudeSetpoint
 from protocol.plan import NavToken, Predicate, UavPlan
 from protocol.trex import Interval, Reactor, Token
@@ -135,6 +136,7 @@ class MpcReactor(Reactor):
         self._healthy = True
         self._released_for: str | None = None
         self._progress_index: int | None = None
+        self.reference_entry: EntryState | None = None
         self.stats = MpcStats()
 
     # --- inputs -------------------------------------------------------------------------------
@@ -216,6 +218,9 @@ class MpcReactor(Reactor):
             if self._reference_dirty:
                 ctl.set_reference(self.uav_plan(), t_s, state)
                 self._reference_dirty = False
+                # Where the refined path starts (an NMPC that refines reports it): for the status.
+                entry = getattr(ctl, "last_entry", None)
+                self.reference_entry = entry if isinstance(entry, EntryState) else None
             wall0 = time.perf_counter()
             setpoint = ctl.feedback(t_s, state)
             self.stats.feedback_wall_s.append(time.perf_counter() - wall0)

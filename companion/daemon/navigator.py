@@ -114,6 +114,29 @@ class Setpoint:
                 cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
 
+class AirspeedThrust:
+    """Thrust for an airspeed command: the trim thrust at that airspeed plus a PI on the error.
+
+    Also used offline (the NMPC benchmark) to fly the guidance NMPC's airspeed commands the way
+    the navigator does.
+    """
+
+    def __init__(self, settings: NavigatorSettings) -> None:
+        self.settings = settings
+        self._integral_01 = 0.0
+        self._last_t_s: float | None = None
+
+    def thrust_01(self, airspeed_cmd_m_s: float, airspeed_m_s: float, t_s: float) -> float:
+        s = self.settings
+        error = airspeed_cmd_m_s - airspeed_m_s
+        dt = 0.0 if self._last_t_s is None else min(0.2, t_s - self._last_t_s)
+        self._last_t_s = t_s
+        lim = s.thrust_integral_max_01
+        self._integral_01 = min(lim, max(-lim, self._integral_01 + s.thrust_ki_per_m * error * dt))
+        trim = s.trim_thrust_01(airspeed_cmd_m_s)
+        return min(1.0, max(0.0, trim + s.thrust_kp_per_m_s * error + self._integral_01))
+
+
 class NavigatorReactor(Reactor):
     """See the module docstring."""
 
@@ -133,8 +156,7 @@ class NavigatorReactor(Reactor):
         self._next_stream_s = -math.inf
         self._next_mode_cmd_s = -math.inf
         self._next_current_cmd_s = -math.inf
-        self._thrust_i_01 = 0.0
-        self._last_thrust_t_s: float | None = None
+        self._airspeed_thrust = AirspeedThrust(self.settings)
         self.mode_requests: list[tuple[float, int]] = []  # (t_s, mode) of each mode command sent
         self._took_guided = False  # GUIDED is ours to give back
 
@@ -243,16 +265,9 @@ class NavigatorReactor(Reactor):
     def _thrust(self, sp: Setpoint, t_s: float) -> float:
         if sp.thrust_01 is not None:
             return min(1.0, max(0.0, sp.thrust_01))
-        s = self.settings
         if sp.airspeed_m_s is None:
-            return s.trim_thrust_01(self.telemetry.airspeed_m_s)
-        error = sp.airspeed_m_s - self.telemetry.airspeed_m_s
-        dt = 0.0 if self._last_thrust_t_s is None else min(0.2, t_s - self._last_thrust_t_s)
-        self._last_thrust_t_s = t_s
-        lim = s.thrust_integral_max_01
-        self._thrust_i_01 = min(lim, max(-lim, self._thrust_i_01 + s.thrust_ki_per_m * error * dt))
-        trim = s.trim_thrust_01(sp.airspeed_m_s)
-        return min(1.0, max(0.0, trim + s.thrust_kp_per_m_s * error + self._thrust_i_01))
+            return self.settings.trim_thrust_01(self.telemetry.airspeed_m_s)
+        return self._airspeed_thrust.thrust_01(sp.airspeed_m_s, self.telemetry.airspeed_m_s, t_s)
 
     def _send_attitude(self, sp: Setpoint, t_s: float) -> None:
         rates = sp.body_rates_frd_rad_s

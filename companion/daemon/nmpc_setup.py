@@ -2,7 +2,8 @@
 trim thrust the navigator feeds forward for the guidance NMPC's airspeed commands.
 
 ``[companion]`` names the formulation (``guidance`` or ``thesis``), its horizon and step;
-the UAV's ``companion_tuning = "poor"`` (thesis 8.3) scales the tracking weights down and the
+the crude plan is refined into a flyable reference (:mod:`companion.nmpc.flyable`); the UAV's
+``companion_tuning = "poor"`` (thesis 8.3) scales the tracking weights down and the
 input-rate weights up by :data:`POOR_FACTOR`, so the UAV turns late and falls behind.
 """
 
@@ -17,6 +18,7 @@ from companion.model.x8 import solve_trim
 from companion.nmpc.codegen import CodegenSettings
 from companion.nmpc.controller import NmpcController
 from companion.nmpc.factory import guidance_controller, thesis_controller
+from companion.nmpc.flyable import RefineSettings
 from companion.nmpc.formulations import GuidanceSettings, ThesisSettings
 from companion.nmpc.rti import RtiSettings
 from protocol.scenario import Scenario
@@ -55,7 +57,7 @@ def controller_factory(scenario: Scenario, uav_id: str, *,
         aero = load_x8_aero()
 
         def build_thesis() -> NmpcController:
-            ctl = thesis_controller(aero, ts, rti)
+            ctl = thesis_controller(aero, ts, rti, refine=RefineSettings())
             ctl.set_wind(wind)
             return ctl
 
@@ -66,7 +68,7 @@ def controller_factory(scenario: Scenario, uav_id: str, *,
                      du_weight=_scaled(gs.du_weight, POOR_FACTOR))
 
     def build_guidance() -> NmpcController:
-        ctl = guidance_controller(gs, rti)
+        ctl = guidance_controller(gs, rti, refine=RefineSettings())
         ctl.set_wind(wind)
         return ctl
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.nmpc.flyable import EntryState, RefineSettings, refine_plan
 from companion.nmpc.formulations import Formulation, stage_params
 from companion.nmpc.reference import BlendSettings, HermiteReference, Reference, switch_reference
 from companion.nmpc.rti import RtiResult, RtiSettings, RtiSolver
@@ -51,8 +52,11 @@ class NmpcController:
         rti_settings: RtiSettings,
         blend_settings: BlendSettings | None = None,
         wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        refine: RefineSettings | None = None,
     ) -> None:
         self.formulation = formulation
+        self.refine = refine
+        self.last_entry: EntryState | None = None
         self.spec = formulation.spec
         self.solver = RtiSolver(formulation.spec, rti_settings)
         self.blend_settings = blend_settings or BlendSettings()
@@ -76,9 +80,26 @@ class NmpcController:
         self._prepared_for_s = None
 
     def set_reference(self, plan: UavPlan, t_s: float, state: AircraftState) -> None:
-        """Follow ``plan.path`` from ``t_s`` on, blending from the current reference (thesis 10.3)."""
-        new = HermiteReference.from_path(plan.path, source=f"plan for {plan.uav_id}")
+        """Follow ``plan`` from ``t_s`` on, blending from the current reference (thesis 10.3).
+
+        With ``refine`` settings the reference is the plan's tokens refined into a flyable
+        path (:func:`~companion.nmpc.flyable.refine_plan`: turns within the turn radius, the
+        nodes' arrival times kept) from where the UAV is at ``t_s`` (:attr:`last_entry`);
+        without, the interpolated ``plan.path`` as it is.
+        """
+        new: Reference
+        if self.refine is not None:
+            self.last_entry = self.entry_state(t_s, state)
+            new = refine_plan(plan.tokens, self.refine, self.last_entry)
+        else:
+            new = HermiteReference.from_path(plan.path, source=f"plan for {plan.uav_id}")
         self.set_reference_trajectory(new, t_s, state)
+
+    def entry_state(self, t_s: float, state: AircraftState) -> EntryState:
+        """The UAV's position and ground velocity at ``t_s``: where a refined plan starts."""
+        vel = np.asarray(state.vel_air_ned_m_s, dtype=float) + self.wind_ned_m_s
+        return EntryState(t_s=t_s, pos_ned_m=state.pos_ned_m,
+                          vel_ned_m_s=(float(vel[0]), float(vel[1]), float(vel[2])))
 
     def set_reference_trajectory(self, new: Reference, t_s: float, state: AircraftState) -> None:
         """As :meth:`set_reference` for an already interpolated reference."""

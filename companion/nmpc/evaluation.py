@@ -10,6 +10,7 @@ the reference.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -146,15 +147,31 @@ def fly_closed_loop(
     return np.array(ts), np.array(ps), np.array(us)
 
 
+def ground_speeds_in_wind(
+    waypoints_ned_m: Sequence[tuple[float, float, float]], airspeed_m_s: float, wind_ned_m_s: FloatArray
+) -> list[float]:
+    """Per leg, the ground speed of flying it straight at ``airspeed_m_s`` in a steady wind
+    (crab angle into the cross wind), as a wind-aware planner times its legs (thesis 6.2)."""
+    wps = np.asarray(waypoints_ned_m, dtype=float)
+    w = np.asarray(wind_ned_m_s, dtype=float)[0:2]
+    out = []
+    for a, b in itertools.pairwise(wps):
+        d = (b - a)[0:2] / np.linalg.norm((b - a)[0:2])
+        along, cross = float(w @ d), float(d[0] * w[1] - d[1] * w[0])
+        out.append(along + float(np.sqrt(airspeed_m_s**2 - cross**2)))
+    return out
+
+
 def legs_plan(
     uav_id: str,
     waypoints_ned_m: Sequence[tuple[float, float, float]],
-    ground_speed_m_s: float,
+    ground_speed_m_s: float | Sequence[float],
     t0_s: float = 0.0,
     sample_dt_s: float = 5.0,
     node_ids: Sequence[str | None] | None = None,
 ) -> UavPlan:
-    """A crude plan flying straight legs between waypoints at constant ground speed.
+    """A crude plan flying straight legs between waypoints at constant ground speed (per leg
+    when ``ground_speed_m_s`` is a sequence).
 
     Path samples every ``sample_dt_s`` (the planner's grid) with the leg velocity (the mean of
     the two legs at a corner sample). Each waypoint after the first gets an ``At`` token at its
@@ -163,16 +180,17 @@ def legs_plan(
     wps = np.asarray(waypoints_ned_m, dtype=float)
     seg = np.diff(wps, axis=0)
     seg_len = np.linalg.norm(seg, axis=1)
-    t_nodes = t0_s + np.concatenate([[0.0], np.cumsum(seg_len / ground_speed_m_s)])
+    speeds = np.broadcast_to(np.asarray(ground_speed_m_s, dtype=float), seg_len.shape)
+    t_nodes = t0_s + np.concatenate([[0.0], np.cumsum(seg_len / speeds)])
     t_samples = np.arange(t0_s, t_nodes[-1] + 1e-9, sample_dt_s)
     samples: list[PathSample] = []
     for t in t_samples:
         i = int(np.clip(np.searchsorted(t_nodes, t, side="right") - 1, 0, len(seg) - 1))
         frac = (t - t_nodes[i]) / (t_nodes[i + 1] - t_nodes[i])
         pos = wps[i] + frac * seg[i]
-        vel = seg[i] / seg_len[i] * ground_speed_m_s
+        vel = seg[i] / seg_len[i] * speeds[i]
         if i > 0 and abs(t - t_nodes[i]) < 1e-9:
-            vel = 0.5 * (vel + seg[i - 1] / seg_len[i - 1] * ground_speed_m_s)
+            vel = 0.5 * (vel + seg[i - 1] / seg_len[i - 1] * speeds[i - 1])
         samples.append(PathSample(t_s=float(t), pos_ned_m=tuple(pos), vel_ned_m_s=tuple(vel)))
     tokens: list[NavToken] = []
     for i in range(1, len(wps)):
@@ -271,3 +289,51 @@ def tracking_metrics(
         arrival_error_s=tuple(arr_err),
         arrival_miss_m=tuple(arr_miss),
     )
+
+
+def cross_track_to_polyline_m(pos_ned_m: FloatArray, polyline_ned_m: FloatArray) -> FloatArray:
+    """Horizontal distance (K) of each position (K, 3) to the polyline (M, 3), ignoring time.
+
+    The geometric cross-track error: to the nearest point of any segment of the path.
+    """
+    p = np.asarray(pos_ned_m, dtype=float)[:, None, 0:2]
+    a = np.asarray(polyline_ned_m, dtype=float)[None, :-1, 0:2]
+    ab = np.asarray(polyline_ned_m, dtype=float)[None, 1:, 0:2] - a
+    frac = np.clip(np.sum((p - a) * ab, axis=2) / np.maximum(np.sum(ab * ab, axis=2), 1e-12), 0.0, 1.0)
+    nearest = a + frac[:, :, None] * ab
+    return np.asarray(np.min(np.linalg.norm(p - nearest, axis=2), axis=1))
+
+
+@dataclass(frozen=True, kw_only=True)
+class NodeArrival:
+    """Closest horizontal approach to a node within ``+-window`` of its planned time."""
+
+    planned_s: float
+    arrival_s: float
+    miss_m: float
+
+    @property
+    def error_s(self) -> float:
+        """Arrival minus planned time: positive when late."""
+        return self.arrival_s - self.planned_s
+
+
+def node_arrivals(
+    t_s: FloatArray,
+    pos_ned_m: FloatArray,
+    nodes: Sequence[tuple[tuple[float, float, float], float]],
+    window_s: float = 20.0,
+) -> tuple[NodeArrival, ...]:
+    """Per node ``(pos_ned_m, planned_s)`` the time and distance of closest approach around the
+    planned time; :class:`ValueError` when the flight does not cover a node's window."""
+    t = np.asarray(t_s, dtype=float)
+    p = np.asarray(pos_ned_m, dtype=float)
+    out = []
+    for node, planned in nodes:
+        near = np.abs(t - planned) <= window_s
+        if not np.any(near):
+            raise ValueError(f"node_arrivals: no position within {window_s} s of the planned {planned:.1f} s")
+        d = np.linalg.norm(p[near, 0:2] - np.asarray(node, dtype=float)[None, 0:2], axis=1)
+        k = int(np.argmin(d))
+        out.append(NodeArrival(planned_s=float(planned), arrival_s=float(t[near][k]), miss_m=float(d[k])))
+    return tuple(out)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from companion.model.aero import X8Aero
 from companion.model.thesis_model import derive_thesis_model
 from companion.nmpc.controller import NmpcController
+from companion.nmpc.flyable import RefineSettings
 from companion.nmpc.formulations import (
     GuidanceFormulation,
     GuidanceSettings,
@@ -16,10 +17,13 @@ from companion.nmpc.rti import RtiSettings
 
 
 def guidance_controller(
-    settings: GuidanceSettings, rti: RtiSettings, blend: BlendSettings | None = None
+    settings: GuidanceSettings,
+    rti: RtiSettings,
+    blend: BlendSettings | None = None,
+    refine: RefineSettings | None = None,
 ) -> NmpcController:
-    """A guidance NMPC (roll / flight-path / airspeed commands)."""
-    return NmpcController(GuidanceFormulation(settings), rti, blend)
+    """A guidance NMPC (roll / flight-path / airspeed commands); ``refine`` see :class:`NmpcController`."""
+    return NmpcController(GuidanceFormulation(settings), rti, blend, refine=refine)
 
 
 def thesis_controller(
@@ -28,8 +32,9 @@ def thesis_controller(
     rti: RtiSettings,
     trim_airspeed_m_s: float = 18.0,
     blend: BlendSettings | None = None,
+    refine: RefineSettings | None = None,
 ) -> NmpcController:
     """The thesis NMPC, its linear model derived from ``aero`` at trim airspeed ``trim_airspeed_m_s``."""
     return NmpcController(
-        ThesisFormulation(derive_thesis_model(aero, trim_airspeed_m_s), settings), rti, blend
+        ThesisFormulation(derive_thesis_model(aero, trim_airspeed_m_s), settings), rti, blend, refine=refine
     )
