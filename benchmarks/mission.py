@@ -26,7 +26,7 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 RESULTS = REPO_ROOT / "benchmarks" / "results" / "mission.json"
 QUICK = ("thesis_static",)
 FULL = ("thesis_static", "thesis_wind", "thesis_poor_mpc", "thesis_battery_drain",
-        "thesis_moving_two", "thesis_moving_four")
+        "thesis_moving_two", "thesis_moving_four", "thesis_iridium")
 
 
 def fly(scenario: Path, out_dir: Path) -> dict[str, Any]:
