@@ -24,7 +24,9 @@ def _statustexts(gcs: Gcs, needle: str, timeout_s: float) -> str:
 
 
 def test_offboard_setpoints_stopping_returns_to_auto() -> None:
-    with running_vehicles(param_overrides={"AMPE_FS_OFB_TOUT": 0.3}) as (_host, (v,)):
+    # Paced: a free-running host streams telemetry faster than a loaded machine reads it, and
+    # the kernel's receive buffer then drops the STATUSTEXT this test waits for.
+    with running_vehicles(rtf=20.0, param_overrides={"AMPE_FS_OFB_TOUT": 0.3}) as (_host, (v,)):
         gcs = Gcs(port_of(v))
         assert gcs.upload(waypoint_grid(4)) == mavlink.MAV_MISSION_ACCEPTED
         assert gcs.set_mode(GUIDED) == mavlink.MAV_RESULT_ACCEPTED
