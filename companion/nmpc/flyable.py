@@ -18,9 +18,9 @@ means - pass each node at its planned time - and makes the geometry flyable:
   along the path: the arrival times of the plan are kept exactly, the speeds change little;
   the turns are sized again for the re-timed speeds;
 * from where the UAV is when it takes the plan (:class:`EntryState`) an entry turn on its
-  course joins the line to the first waypoint ahead - the short or the long way round, or
-  after whole loops when the first leg has far more time than it needs, whichever keeps the
-  first leg's speed nearest the plan's cruise speed.
+  course joins the line to the first waypoint ahead, the short way round; when the first leg
+  has far more time than it needs, the long way round or after whole loops, whichever keeps
+  the first leg's speed nearest the plan's cruise speed.
 
 Height is interpolated along the path between the nodes' heights. Before the plan's start the
 reference extrapolates back along its first leg, after its end forward along its last
@@ -57,7 +57,8 @@ class RefineSettings:
     the NMPC keeps authority to correct errors in the turn. ``min_radius_m`` bounds the
     fillet from below; ``max_leg_fraction`` is how much of a leg one fillet may take. A hold
     of at least ``min_loop_fraction`` of a circle of the turn radius is flown as loops.
-    ``min_lead_s``: see :func:`refine_plan`.
+    ``min_lead_s``: see :func:`refine_plan`. When the first leg, entered the short way, would be
+    flown slower than ``slack_speed_fraction`` of the plan's cruise speed, its slack is flown.
     """
 
     bank_rad: float = math.radians(22.0)
@@ -65,6 +66,7 @@ class RefineSettings:
     max_leg_fraction: float = 0.45
     min_loop_fraction: float = 0.85
     min_lead_s: float = 1.0
+    slack_speed_fraction: float = 0.6
 
     def turn_radius_m(self, ground_speed_m_s: float) -> float:
         """The radius of a steady turn at ``ground_speed_m_s`` and the design bank."""
@@ -261,13 +263,18 @@ def refine_waypoints(
     # The re-timed speeds differ from the crude ones (a shorter path, an entry turn): the turns
     # are sized again for the faster of the two on each leg, until the speeds settle.
     turn_speed = crude_speed
-    cruise = float(np.median(crude_speed))  # the plan's cruise ground speed
-    # How the first leg is begun: the entry turn the short or the long way round, and when
-    # the leg has far more time than it needs (a plan made long before it is flown) that slack
-    # flown as loops at the start at the cruise speed; the one whose speed is nearest cruise.
+    # The plan's cruise ground speed: of the legs after the first (the first one's time depends
+    # on when the plan was made), or of the only one.
+    cruise = float(np.median(crude_speed[1:] if len(crude_speed) > 1 else crude_speed))
+    # How the first leg is begun: the entry turn the short way round; but when that leaves the
+    # leg far more time than it needs (a plan made long before it is flown), the long way or
+    # whole loops at the start first, whichever brings the leg's speed nearest cruise.
     r_entry = s.turn_radius_m(max(start_speed_m_s or 0.0, float(crude_speed[0])))
     start = (1.0, 0.0)
-    if start_course_rad is not None:
+    short = _refine(pts, times, holds, index, s, start_course_rad, start_speed_m_s, turn_speed,
+                    (1.0, 0.0, cruise, r_entry))
+    short_speed = float(short.arc_length_at(np.array([times[1] - 1e-6]))[1][0])
+    if start_course_rad is not None and short_speed < s.slack_speed_fraction * cruise:
         options = []
         for way in (1.0, -1.0):
             ref = _refine(pts, times, holds, index, s, start_course_rad, start_speed_m_s, turn_speed,
