@@ -2,7 +2,10 @@
 
 Closed-loop runs in 5 m/s wind over a planner-like plan (straight legs at 18 m/s ground speed,
 samples every 5 s): the guidance NMPC against a point-mass plant with autopilot lags that differ
-from the model's, the thesis NMPC against the full nonlinear X-8 model. Per horizon (N = 20,
+from the model's, the thesis NMPC against the full nonlinear X-8 model. Tracking rows
+(``guidance-tracking``): the thesis mission's crude plan flown by the daemon's NMPC against the
+SITL bridge's X-8 (calm and 5 m/s wind), on the refined flyable reference and, as the baseline,
+on the crude path as it is (:func:`mission_tracking_case`). Per horizon (N = 20,
 40) the RTI controller flies the whole plan; at every ``ipopt_every``-th step the same problem
 (same state, references, previous input and slew target) is also solved to convergence by
 IPOPT, timed in the same run. ``median_ms``/``p99_ms`` are the feedback phase's CPU time (the
@@ -203,6 +206,96 @@ def plan_switch_case(cache: Path, blended: bool) -> tuple[dict, np.ndarray, np.n
     return row, t_arr, u_arr
 
 
+def mission_tracking_case(scenario_file: str, refine: bool, cache: Path) -> dict:
+    """The thesis mission's crude plan for uav1 (the fast planner's) flown by the daemon's NMPC
+    (the scenario's: guidance, N = 40 at 0.25 s) against the SITL bridge's X-8 (6-DOF model and
+    emulated autopilot holding the commanded attitude, GUIDED as over MAVLink), thrust from the
+    airspeed command as the navigator does it; steady wind, no turbulence.
+
+    ``refine``: the reference is the refined, flyable path (the daemon's); otherwise the crude
+    path interpolated as it is (the baseline). Cross-track is measured to the reference flown
+    and, for both, to the raw crude polyline; along-track timing against the reference; node
+    arrivals as the closest approach to each planned node against its planned time.
+    """
+    from companion.daemon.navigator import AirspeedThrust, NavigatorSettings
+    from companion.daemon.nmpc_setup import controller_factory, thrust_trim_table
+    from companion.nmpc.evaluation import cross_track_to_polyline_m, node_arrivals
+    from companion.nmpc.types import AircraftState
+    from ground_station.planning.fast import FastPlanner
+    from ground_station.planning.problem import problem_from_scenario
+    from protocol.scenario import load_scenario
+    from sim_bridge.vehicle.factory import vehicle_config, vehicle_model
+    from sim_bridge.vehicle.flight import AttitudeHold
+    from sim_bridge.vehicle.x8 import X8Design
+
+    scenario = load_scenario(Path(__file__).parents[1] / "scenarios" / scenario_file)
+    scenario = scenario.model_copy(update={"wind": scenario.wind.model_copy(update={"turbulence": "none"})})
+    wind = np.asarray(scenario.wind.steady_ned_m_s, dtype=float)
+    plan = next(up for up in FastPlanner().plan(problem_from_scenario(scenario)).uavs if up.uav_id == "uav1")
+    airframe = vehicle_model(vehicle_config(scenario, "uav1", sysid=1), X8Design.build())
+    ctl = controller_factory(scenario, "uav1", cache_dir=cache)()
+    if not refine:
+        ctl.refine = None
+    thrust = AirspeedThrust(NavigatorSettings(thrust_trim_table=thrust_trim_table()))
+    goings = [tk for tk in plan.tokens if tk.predicate == "Going"]
+    t_end = goings[-1].end_s
+    sim_dt, every = 0.02, round(ctl.spec.dt_s / 0.02)
+    ts, ps, fb_cpu = [], [], []
+    t, k, setpoint = 0.0, 0, None
+    while t < t_end - 1e-9:
+        st = airframe.state
+        if k % every == 0:
+            v = np.asarray(st.vel_ned_m_s) - wind
+            state = AircraftState(pos_ned_m=st.pos_ned_m, vel_air_ned_m_s=(v[0], v[1], v[2]),
+                                  roll_rad=st.roll_rad, pitch_rad=st.pitch_rad, yaw_rad=st.yaw_rad,
+                                  rates_frd_rad_s=st.rates_frd_rad_s)
+            if ctl.reference is None:
+                ctl.set_reference(plan, t, state)
+            setpoint = ctl.step(t, state)
+            assert ctl.last_result is not None
+            fb_cpu.append(ctl.last_result.feedback_cpu_s)
+        assert setpoint is not None
+        thrust_01 = setpoint.thrust_01
+        if thrust_01 is None:
+            assert setpoint.airspeed_m_s is not None
+            thrust_01 = thrust.thrust_01(setpoint.airspeed_m_s, st.airspeed_m_s, t)
+        airframe.step(sim_dt, AttitudeHold(roll_rad=setpoint.roll_rad, pitch_rad=setpoint.pitch_rad,
+                                           thrust_01=thrust_01))
+        t += sim_dt
+        k += 1
+        ts.append(t)
+        ps.append(airframe.state.pos_ned_m)
+    t_arr, p_arr = np.array(ts), np.array(ps)
+    assert ctl.reference is not None
+    flown_ref = ctl.reference
+    ref_points = flown_ref.sample(np.arange(0.0, t_end, 0.05))[0]
+    crude = np.array([goings[0].from_ned_m] + [tk.to_ned_m for tk in goings])
+    xt = cross_track_to_polyline_m(p_arr, ref_points)
+    xt_raw = cross_track_to_polyline_m(p_arr, crude)
+    timing = tracking_metrics(t_arr, p_arr, flown_ref)
+    arrivals = node_arrivals(t_arr, p_arr, [(tk.to_ned_m, tk.end_s) for tk in goings])
+    return {
+        "case": f"{Path(scenario_file).stem}-uav1",
+        "method": "guidance-tracking" if refine else "guidance-tracking-unrefined",
+        "horizon": ctl.spec.horizon,
+        "dt_s": ctl.spec.dt_s,
+        "wind_m_s": float(np.linalg.norm(wind)),
+        "reference": "refined flyable path" if refine else "crude path (Hermite through the samples)",
+        "steps": len(fb_cpu),
+        "median_ms": _pct(fb_cpu, 50),
+        "p99_ms": _pct(fb_cpu, 99),
+        "cross_track_rms_m": float(np.sqrt(np.mean(xt**2))),
+        "cross_track_max_m": float(np.max(xt)),
+        "cross_track_raw_rms_m": float(np.sqrt(np.mean(xt_raw**2))),
+        "cross_track_raw_max_m": float(np.max(xt_raw)),
+        "timing_rms_s": timing.timing_rms_s,
+        "timing_max_s": timing.timing_max_s,
+        "arrival_error_s": [a.error_s for a in arrivals],
+        "arrival_miss_m": [a.miss_m for a in arrivals],
+        "arrival_error_max_s": max(abs(a.error_s) for a in arrivals),
+    }
+
+
 def plot(traces: dict, switch: dict, out_dir: Path) -> list[Path]:
     """Tracking (N = 40) and plan-switch figures as PNG files."""
     import matplotlib
@@ -265,13 +358,16 @@ def main() -> None:
             row, t_arr, u_arr = plan_switch_case(cache, blended)
             rows.append(row)
             switch[row["method"]] = (t_arr, u_arr)
+        for scenario_file in ("thesis_static.toml", "thesis_wind.toml"):
+            for refine in (True, False):
+                rows.append(mission_tracking_case(scenario_file, refine, cache))
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(rows, indent=1))
     head = f"{'method':16} {'N':>3} {'fb med':>7} {'fb p99':>7} {'wall med':>8} {'wall p99':>8} "
     head += f"{'prep med':>8} {'step med':>8} {'step p99':>8} {'xtrk rms':>8} {'xtrk max':>8} {'arr err':>7}"
     print(head)
     for r in rows:
-        if r["case"] == "plan-switch":
+        if r["case"] == "plan-switch" or "tracking" in r["method"]:
             continue
         line = f"{r['method']:16} {r['horizon']:>3} {r['median_ms']:7.3f} {r['p99_ms']:7.3f} "
         line += f"{r['wall_median_ms']:8.3f} {r['wall_p99_ms']:8.3f} "
@@ -292,6 +388,17 @@ def main() -> None:
                 f"{r['method']:26} {r['roll_rate_max_rad_s']:13.3f} {r['roll_rate_bound_rad_s']:6.3f} "
                 f"{r['roll_total_variation_rad']:8.3f} {r['roll_abs_max_rad']:10.3f}"
             )
+    print()
+    print("thesis mission (uav1, fast planner's plan) in the SITL bridge's X-8, cross-track horizontal:")
+    print(f"{'case':20} {'reference':28} {'wind':>4} {'xt rms':>6} {'xt max':>6} {'raw rms':>7} "
+          f"{'raw max':>7} {'t rms':>5} {'t max':>5}  arrival error per node (s)")
+    for r in rows:
+        if "tracking" in r["method"]:
+            arr = " ".join(f"{e:+.2f}" for e in r["arrival_error_s"])
+            print(f"{r['case']:20} {r['reference'][:28]:28} {r['wind_m_s']:4.0f} "
+                  f"{r['cross_track_rms_m']:6.2f} {r['cross_track_max_m']:6.2f} "
+                  f"{r['cross_track_raw_rms_m']:7.2f} {r['cross_track_raw_max_m']:7.2f} "
+                  f"{r['timing_rms_s']:5.2f} {r['timing_max_s']:5.2f}  {arr}")
     for path in plot(traces, switch, RESULTS.parent):
         print(f"wrote {path}")
     print(f"wrote {RESULTS}")

@@ -128,13 +128,19 @@ class CountingRelay:
 
 
 class GroundStation:
-    """The test's ground station: the vehicle's GCS port and the companion's ground link."""
+    """The test's ground station: the vehicle's GCS port and the companion's ground link.
 
-    def __init__(self, vehicle_port: int, companion_ground_port: int, signing: Any = None) -> None:
+    Without ``companion_ground_port`` the companion is reached through the vehicle's routing
+    (the ``ampe-sim`` set-up): what is sent to ``companion`` goes to the vehicle's GCS port,
+    and frames from component 191 arriving there are the companion's. Every position report
+    is kept in ``track`` as (mission time s, NED m), every mode change in ``mode_changes``.
+    """
+
+    def __init__(self, vehicle_port: int, companion_ground_port: int | None, signing: Any = None) -> None:
         self.vehicle: MavEndpoint = open_udp_endpoint(
             connect=("127.0.0.1", vehicle_port), system_id=255, component_id=190
         )
-        self.companion: MavEndpoint = open_udp_endpoint(
+        self.companion: MavEndpoint = self.vehicle if companion_ground_port is None else open_udp_endpoint(
             connect=("127.0.0.1", companion_ground_port), system_id=255, component_id=190, signing=signing
         )
         self.mode: int | None = None
@@ -142,6 +148,8 @@ class GroundStation:
         self.pos_ned_m: tuple[float, float, float] | None = None
         self.boot_s = 0.0
         self.companion_msgs: list[Any] = []
+        self.track: list[tuple[float, tuple[float, float, float]]] = []
+        self.mode_changes: list[tuple[float, int]] = []  # (mission time of the last position, new mode)
 
     def pump(self, ltp: Any) -> int:
         """Read what the vehicle and the companion sent; returns how many messages."""
@@ -149,17 +157,47 @@ class GroundStation:
         while (msg := self.vehicle.recv(0.0)) is not None:
             count += 1
             kind = msg.get_type()
-            if kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            if msg.get_srcComponent() == COMPANION:
+                self.companion_msgs.append(msg)
+            elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                if int(msg.custom_mode) != self.mode:
+                    self.mode_changes.append((self.boot_s, int(msg.custom_mode)))
                 self.mode = int(msg.custom_mode)
             elif kind == "MISSION_CURRENT":
                 self.mission_seq = int(msg.seq)
             elif kind == "GLOBAL_POSITION_INT":
                 self.pos_ned_m = ltp.geodetic_to_ned(msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0)
                 self.boot_s = msg.time_boot_ms / 1000.0
-        while (msg := self.companion.recv(0.0)) is not None:
+                self.track.append((self.boot_s, self.pos_ned_m))
+        while self.companion is not self.vehicle and (msg := self.companion.recv(0.0)) is not None:
             count += 1
             self.companion_msgs.append(msg)
         return count
+
+    def send_plan_timing(self, plan_id: int, conv: Any, makespan_s: float) -> None:
+        """AMPE_WAYPOINT_TIME per timed item of mission ``conv``, then its AMPE_PLAN_SUMMARY."""
+        d = self.companion.dialect
+        for msg in waypoint_time_messages(
+            d, plan_id=plan_id, times=conv.waypoint_times, target_system=1, target_component=COMPANION
+        ):
+            self.companion.send(msg)
+        self.companion.send(
+            plan_summary_message(
+                d,
+                plan_id=plan_id,
+                items=conv.items,
+                makespan_s=makespan_s,
+                method="manual",
+                target_system=1,
+                target_component=COMPANION,
+            )
+        )
+
+    def plan_confirmed(self, plan_id: int, conv: Any, makespan_s: float, ltp: Any) -> bool:
+        """Send the plan's timing and read: has the companion answered with its AMPE_PLAN_SUMMARY?"""
+        self.send_plan_timing(plan_id, conv, makespan_s)
+        self.pump(ltp)
+        return any(m.get_type() == "AMPE_PLAN_SUMMARY" and m.plan_id == plan_id for m in self.companion_msgs)
 
     def upload(self, items: tuple[Any, ...], ltp: Any) -> None:
         """Standard mission upload to the vehicle (the vehicle pulls each item)."""
@@ -303,31 +341,12 @@ def test_companion_flies_the_plan_survives_sigkill_and_resumes(
             lambda: _status(status_path) or companion.poll() is not None, 60.0, "the companion's first status"
         )
         assert companion.poll() is None, (tmp_path / "companion1.log").read_text()[-2000:]
-        d = gcs.companion.dialect
-
-        def send_plan() -> None:
-            for msg in waypoint_time_messages(
-                d, plan_id=PLAN_ID, times=conv.waypoint_times, target_system=1, target_component=COMPANION
-            ):
-                gcs.companion.send(msg)
-            gcs.companion.send(
-                plan_summary_message(
-                    d,
-                    plan_id=PLAN_ID,
-                    items=conv.items,
-                    makespan_s=waypoints[-1].arrival_s,
-                    method="manual",
-                    target_system=1,
-                    target_component=COMPANION,
-                )
-            )
-
-        def summary_back() -> bool:
-            send_plan()
-            gcs.pump(ltp)
-            return any(m.get_type() == "AMPE_PLAN_SUMMARY" for m in gcs.companion_msgs)
-
-        wait_for(summary_back, 20.0, "the companion's AMPE_PLAN_SUMMARY", step_s=0.5)
+        wait_for(
+            lambda: gcs.plan_confirmed(PLAN_ID, conv, waypoints[-1].arrival_s, ltp),
+            20.0,
+            "the companion's AMPE_PLAN_SUMMARY",
+            step_s=0.5,
+        )
         answer = next(m for m in gcs.companion_msgs if m.get_type() == "AMPE_PLAN_SUMMARY")
         assert answer.plan_id == PLAN_ID and answer.mission_crc32 == mission_crc32(conv.items)
 
