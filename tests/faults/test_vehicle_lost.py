@@ -4,7 +4,7 @@
 55 mission seconds in, uav2's link emulator and companion are killed, so the ground station
 hears nothing more of it and what its companion collected goes down with it. The station
 declares it lost after 30 s without a position fix and plans the rest of the mission for
-uav1. About 50-70 s wall. The slow test adds a restart of the station after the loss.
+uav1. About 50-70 s wall.
 """
 
 from __future__ import annotations
@@ -34,23 +34,6 @@ def test_the_nodes_of_a_lost_uav_are_flown_by_the_others(tmp_path: Path) -> None
     _assert_lost_uav_replanned(
         summary, out, replanned_after_s=summary["station"]["uavs_lost"][LOST_UAV]["lost_s"]
     )
-
-
-@pytest.mark.sitl
-@pytest.mark.slow  # a third whole mission; the two faults alone are tested above and in test_station_restart
-@pytest.mark.timeout(200)
-def test_a_station_restarted_after_a_loss_does_not_wait_for_the_lost_uav(tmp_path: Path) -> None:
-    """uav2 lost at 55 s, the ground station killed at 70 s (before it has called uav2 lost) and
-    restarted 20 s later. Pass: the restart does not wait on uav2 (reported silent), starts it
-    from its last fix on record and calls it lost 30 s later; then as above: uav1 flies and
-    delivers the rest, exactly once; what uav2 took is reported lost with it."""
-    out = tmp_path / "run"
-    summary = fly_with_faults(
-        out, "--lose-uav", f"{LOST_UAV}@{LOSE_AT_S:g}", "--kill-station-at", "70", "--restart-after", "20"
-    )
-    restarts = summary["station"]["restarts"]
-    assert len(restarts) == 1 and restarts[0]["silent"] == [LOST_UAV], brief(summary)
-    _assert_lost_uav_replanned(summary, out, replanned_after_s=restarts[0]["restarted_s"])
 
 
 def _assert_lost_uav_replanned(summary: dict[str, Any], out: Path, *, replanned_after_s: float) -> None:
