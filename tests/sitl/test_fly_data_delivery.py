@@ -18,6 +18,8 @@ from pathlib import Path
 import psutil
 import pytest
 
+from tests.integration._helpers.custody import assert_custody_balanced
+
 REPO = Path(__file__).resolve().parents[2]
 SCENARIO = REPO / "scenarios" / "thesis_static.toml"
 AMPE = str(Path(sys.executable).parent / "ampe")
@@ -107,3 +109,4 @@ def test_fly_delivers_every_nodes_data_through_the_companions(tmp_path: Path) ->
         settled_by_any.update(status["data"]["settled"])
     # Custody closed: every message the base holds was settled by some UAV, and none is still held.
     assert {e["message_id"] for e in ledger} <= settled_by_any, (ledger, settled_by_any)
+    assert_custody_balanced(summary)  # collected = delivered + still held, by message id

@@ -12,6 +12,7 @@ import pytest
 
 from protocol.plan import plan_from_json
 from protocol.scenario import load_scenario
+from tests.integration._helpers.custody import assert_custody_balanced
 
 pytestmark = pytest.mark.sitl
 
@@ -55,3 +56,4 @@ def test_plans_meet_moving_nodes_where_they_will_be(tmp_path: Path) -> None:
     collected = {n: v["collected_by"] for n, v in summary["nodes"].items() if v["collected_by"]}
     assert len(collected) >= 2, summary["nodes"]
     assert all(u["distance_flown_m"] > 1000.0 for u in summary["uavs"].values())
+    assert_custody_balanced(summary)  # collected = delivered + still held, by message id
