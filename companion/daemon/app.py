@@ -33,7 +33,7 @@ from companion.daemon.resources import NodeData, ResourceReactor, ResourceSettin
 from companion.daemon.settings import CompanionSettings
 from companion.daemon.state_store import JsonRecord
 from companion.daemon.telemetry import TelemetryFold
-from protocol.bus import Bus, ZenohBus, ZenohSettings
+from protocol.bus import Bus, ZenohBus
 from protocol.clock import Clock, ClockStopped, LockstepClockParticipant, WallClock
 from protocol.errors import InputError
 from protocol.frames import LocalTangentPlane
@@ -192,7 +192,7 @@ def build_daemon(settings: CompanionSettings) -> Daemon:
             # A client: everything it talks to (the world's radio, the base, the clock) is
             # reached through the router it connects to; zenoh does not route between two
             # peers that reach each other only through a router.
-            bus = ZenohBus.open(ZenohSettings(mode="client", connect_endpoints=(settings.zenoh,)))
+            bus = ZenohBus.open(settings.zenoh_session(mode="client", connect_endpoints=(settings.zenoh,)))
         if settings.clock == "lockstep" and bus is None:
             raise InputError("settings", "zenoh", "the lock-step clock needs a zenoh endpoint")
         link = AutopilotLink(ap_port, system_id=settings.system_id)

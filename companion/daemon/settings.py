@@ -15,13 +15,16 @@ from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
 from companion.daemon.link import EndpointAddress
-from protocol.settings import load_layered_settings
+from protocol.settings import ZenohAccessSettings, load_layered_settings
 
 ENV_PREFIX = "AMPE_"
 
 
-class CompanionSettings(BaseSettings):
-    """Everything ``ampe-companion run`` needs; see ``ampe-companion run --help`` for each field."""
+class CompanionSettings(ZenohAccessSettings, BaseSettings):
+    """Everything ``ampe-companion run`` needs; see ``ampe-companion run --help`` for each field.
+
+    The ``zenoh_tls_*`` / ``zenoh_user`` fields (:class:`~protocol.settings.ZenohAccessSettings`)
+    secure the zenoh session when its router is on another host."""
 
     model_config = SettingsConfigDict(env_prefix=ENV_PREFIX, extra="forbid", frozen=True)
 
