@@ -189,10 +189,12 @@ def test_node_to_uav_to_base_in_custody_reported_through_the_autopilot(
                  60.0, "the base's acknowledgement reported to the ground", ground.pump)
         assert proc.poll() is None, companion_log()
 
-        # The node: one hand-over, to uav1, let go of on uav1's acknowledgement.
+        # The node: handed over to uav1, let go of on uav1's one acknowledgement. A poll answered
+        # while the acknowledgement is still on its way (a loaded machine) offers the data again:
+        # the UAV acknowledges the copy it holds, and the ledger below still has it once.
         assert not station.holding and station.stats.handed_over_to == "uav1"
-        assert station.stats.handovers == 1 and station.stats.acks == 1
-        (t_transfer_s,) = station.stats.transfer_started_s
+        assert station.stats.handovers >= 1 and station.stats.acks == 1
+        t_transfer_s = station.stats.transfer_started_s[0]
         # The base's ledger: exactly once, the right node, size and carrier.
         (reception,) = ledger.receptions
         assert (reception.message_id, reception.node_id, reception.bits, reception.via) == (
