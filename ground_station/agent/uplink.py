@@ -339,22 +339,10 @@ class UplinkReactor(Reactor):
             return None
         if job.retire:
             sent = job.mode == "RTL" or self._command(_CMD_RETURN_TO_LAUNCH, ())
-            return UplinkRecord(
-                uav_id=self.uav_id,
-                plan_id=job.plan_id,
-                started_s=job.started_s,
-                finished_s=self._now_s(),
-                result=str(MissionResult.SUCCESS if sent else MissionResult.TIMEOUT),
-                operation="retire",
-                items=0,
-                mission_crc32=0,
-                start_seq=None,
-                mode_set=sent,
-                frames_sent=0,
-                retransmissions=0,
+            return self._no_transfer_record(
+                job, "retire", mode_set=sent, items=0, visits=(), finished_s=self._now_s(),
                 detail=f"left out of plan {job.plan_id}: return to launch",
-                visits=(),
-            )
+            )  # fmt: skip
         if job.resend_timing:
             if job.conversion is not None:
                 self._send_timing(job.plan_id, job.conversion, job.method)
@@ -363,39 +351,17 @@ class UplinkReactor(Reactor):
             if job.mode != "GUIDED":
                 return None  # out of GUIDED already: the companion handed the vehicle back itself
             sent = self._set_auto()
-            return UplinkRecord(
-                uav_id=self.uav_id,
-                plan_id=job.plan_id,
-                started_s=job.started_s,
+            return self._no_transfer_record(
+                job, "hand_back", mode_set=sent, items=self._held_items(), visits=job.visits,
                 finished_s=self._now_s(),
-                result=str(MissionResult.SUCCESS if sent else MissionResult.TIMEOUT),
-                operation="hand_back",
-                items=self._held_items(),
-                mission_crc32=0,
-                start_seq=None,
-                mode_set=sent,
-                frames_sent=0,
-                retransmissions=0,
                 detail=f"companion silent on plan {job.plan_id} for {COMPANION_TAKEOVER_S:.0f} s: AUTO",
-                visits=job.visits,
-            )
+            )  # fmt: skip
         if job.conversion is None:
-            return UplinkRecord(
-                uav_id=self.uav_id,
-                plan_id=job.plan_id,
-                started_s=job.started_s,
-                finished_s=job.started_s,
-                result=str(MissionResult.SUCCESS),
-                operation="unchanged",
-                items=self._held_items(),
-                mission_crc32=mission_crc32(self._vehicle_mission() or ()),
-                start_seq=None,
-                mode_set=True,
-                frames_sent=0,
-                retransmissions=0,
+            return self._no_transfer_record(
+                job, "unchanged", mode_set=True, items=self._held_items(), visits=job.visits,
+                finished_s=job.started_s, mission_crc=mission_crc32(self._vehicle_mission() or ()),
                 detail="same visits as the mission flown",
-                visits=job.visits,
-            )
+            )  # fmt: skip
         if self.compact is not None:
             return self._upload_compact(job, self.compact)
         items = job.conversion.items
@@ -431,6 +397,38 @@ class UplinkReactor(Reactor):
             transfer_s=self._mission_s(report.transfer_s),
             vehicle_plan_id=job.plan_id,
             companion_takeover=report.ok,
+        )
+
+    def _no_transfer_record(
+        self,
+        job: _Job,
+        operation: str,
+        *,
+        mode_set: bool,
+        items: int,
+        visits: tuple[str, ...],
+        finished_s: float,
+        detail: str,
+        mission_crc: int = 0,
+    ) -> UplinkRecord:
+        """The record of a job that sent no mission items (retire, hand back, unchanged plan).
+
+        Its result is the mode command's: ``success`` when ``mode_set``, else ``timeout``."""
+        return UplinkRecord(
+            uav_id=self.uav_id,
+            plan_id=job.plan_id,
+            started_s=job.started_s,
+            finished_s=finished_s,
+            result=str(MissionResult.SUCCESS if mode_set else MissionResult.TIMEOUT),
+            operation=operation,
+            items=items,
+            mission_crc32=mission_crc,
+            start_seq=None,
+            mode_set=mode_set,
+            frames_sent=0,
+            retransmissions=0,
+            detail=detail,
+            visits=visits,
         )
 
     def _upload_compact(self, job: _Job, compact: CompactPlanUplink) -> UplinkRecord:
