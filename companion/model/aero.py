@@ -4,8 +4,9 @@ The field names are the thesis' symbols (``m``, ``J_xz``, ``C_L_alpha``, ...): t
 motion read like the thesis. Where :class:`protocol.airframe.X8Params` carries the unit in the
 name (``mass_kg``, ``Jxz_kg_m2``) the field is found through the one shared table
 :data:`protocol.airframe.THESIS_SYMBOL_FIELDS`, and ``g`` is :data:`protocol.units.GRAVITY_M_S2`,
-as in the simulator. The dataclass declares the coefficients the models use (typed, so a
-misspelt symbol is a type error); a missing one is an error that names it, never a silent default.
+as in the simulator. The coefficients are the set both models share
+(:class:`protocol.airframe_symbols.X8SymbolCoefficients`); a missing one is an error that names
+it, never a silent default.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 from protocol.airframe import THESIS_SYMBOL_FIELDS, load_airframe
+from protocol.airframe_symbols import X8_SYMBOLS, X8SymbolCoefficients
 from protocol.units import GRAVITY_M_S2
 
 
@@ -37,58 +39,10 @@ class X8Limits:
 
 
 @dataclass(frozen=True, kw_only=True)
-class X8Aero:
-    """Mass, inertia, geometry, aerodynamic and propulsion coefficients (SI, radians).
+class X8Aero(X8SymbolCoefficients):
+    """The X-8 constants of :class:`protocol.airframe_symbols.X8SymbolCoefficients` (SI, radians)
+    with the limits the NMPC keeps and ``g``: the same aircraft the simulator flies."""
 
-    The aerodynamic model is Beard & McLain ch. 4 (thesis eq. 2.7-2.15): linear lift with
-    the sigmoid stall blend (``M``, ``alpha_0``), drag ``C_D_p`` plus induced drag
-    ``(C_L_0 + C_L_alpha alpha)^2 / (pi e AR)``, and the propeller force
-    ``rho S_prop C_prop ((k_motor delta_t)^2 - V_a^2) / 2``.
-    """
-
-    m: float
-    J_x: float
-    J_y: float
-    J_z: float
-    J_xz: float
-    S: float
-    b: float
-    c: float
-    S_prop: float
-    rho: float
-    k_motor: float
-    k_T_p: float
-    k_Omega: float
-    e: float
-    C_L_0: float
-    C_L_alpha: float
-    C_L_q: float
-    C_L_delta_e: float
-    C_D_p: float
-    C_D_q: float
-    C_D_delta_e: float
-    C_m_0: float
-    C_m_alpha: float
-    C_m_q: float
-    C_m_delta_e: float
-    C_prop: float
-    M: float
-    alpha_0: float
-    C_Y_0: float
-    C_Y_beta: float
-    C_Y_p: float
-    C_Y_r: float
-    C_Y_delta_a: float
-    C_l_0: float
-    C_l_beta: float
-    C_l_p: float
-    C_l_r: float
-    C_l_delta_a: float
-    C_n_0: float
-    C_n_beta: float
-    C_n_p: float
-    C_n_r: float
-    C_n_delta_a: float
     limits: X8Limits
     gravity_m_s2: float = GRAVITY_M_S2
 
@@ -112,11 +66,7 @@ def x8_aero_from_airframe(airframe: Any) -> X8Aero:
     ``airframe`` is a :class:`protocol.airframe.X8Params` (or any object with its attribute names).
     Raises :class:`AirframeParameterError` naming the first missing or non-numeric field.
     """
-    values: dict[str, float] = {}
-    for field in fields(X8Aero):
-        if field.name in ("gravity_m_s2", "limits"):
-            continue
-        values[field.name] = _number(airframe, THESIS_SYMBOL_FIELDS.get(field.name, field.name))
+    values = {symbol: _number(airframe, THESIS_SYMBOL_FIELDS.get(symbol, symbol)) for symbol in X8_SYMBOLS}
     limits = X8Limits(**{field.name: _number(airframe, field.name) for field in fields(X8Limits)})
     return X8Aero(**values, limits=limits)
 

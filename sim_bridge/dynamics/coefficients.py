@@ -1,10 +1,11 @@
 """The X-8 model constants the equations of motion use, flattened to plain floats.
 
 The airframe parameter set (``protocol.airframe.load_airframe("x8")``, thesis app. A.2) names
-the physical and aerodynamic constants; this module copies them into one frozen dataclass of
-floats and adds the quantities derived from them once (inertia products Gamma_1..8 of Beard &
-McLain eq. 3.13, the roll/yaw coefficient blends C_p_* / C_r_*, aspect ratio), so the hot
-derivative function does attribute look-ups only.
+the physical and aerodynamic constants; this module copies the ones both X-8 models read
+(:class:`protocol.airframe_symbols.X8SymbolCoefficients`) into one frozen dataclass of floats
+and adds the quantities derived from them once (inertia products Gamma_1..8 of Beard & McLain
+eq. 3.13, the roll/yaw coefficient blends C_p_* / C_r_*, aspect ratio), so the hot derivative
+function does attribute look-ups only.
 
 Thesis names are kept verbatim (``C_L_0`` lift, ``C_l_0`` rolling moment: case matters).
 """
@@ -16,103 +17,15 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from protocol.airframe import THESIS_SYMBOL_FIELDS, inertia_gammas
+from protocol.airframe_symbols import X8_SYMBOLS, X8SymbolCoefficients
 from protocol.units import GRAVITY_M_S2
-
-# Fields copied from the airframe parameter set, in thesis app. A.2 spelling.
-_AIRFRAME_FIELDS = (
-    "m",
-    "J_x",
-    "J_y",
-    "J_z",
-    "J_xz",
-    "S",
-    "b",
-    "c",
-    "S_prop",
-    "rho",
-    "k_motor",
-    "k_T_p",
-    "k_Omega",
-    "e",
-    "C_L_0",
-    "C_m_0",
-    "C_L_alpha",
-    "C_m_alpha",
-    "C_L_q",
-    "C_D_q",
-    "C_m_q",
-    "C_L_delta_e",
-    "C_D_delta_e",
-    "C_m_delta_e",
-    "C_prop",
-    "M",
-    "alpha_0",
-    "C_D_p",
-    "C_Y_0",
-    "C_l_0",
-    "C_n_0",
-    "C_Y_beta",
-    "C_l_beta",
-    "C_n_beta",
-    "C_Y_p",
-    "C_l_p",
-    "C_n_p",
-    "C_Y_r",
-    "C_l_r",
-    "C_n_r",
-    "C_Y_delta_a",
-    "C_l_delta_a",
-    "C_n_delta_a",
-)
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
-class X8Coefficients:
-    """Constants of the X-8 equations of motion (SI units, radians), airframe values plus derived ones."""
+class X8Coefficients(X8SymbolCoefficients):
+    """Constants of the X-8 equations of motion (SI units, radians): the airframe's
+    :class:`~protocol.airframe_symbols.X8SymbolCoefficients` plus ``g`` and derived ones."""
 
-    m: float
-    J_x: float
-    J_y: float
-    J_z: float
-    J_xz: float
-    S: float
-    b: float
-    c: float
-    S_prop: float
-    rho: float
-    k_motor: float
-    k_T_p: float
-    k_Omega: float
-    e: float
-    C_L_0: float
-    C_m_0: float
-    C_L_alpha: float
-    C_m_alpha: float
-    C_L_q: float
-    C_D_q: float
-    C_m_q: float
-    C_L_delta_e: float
-    C_D_delta_e: float
-    C_m_delta_e: float
-    C_prop: float
-    M: float
-    alpha_0: float
-    C_D_p: float
-    C_Y_0: float
-    C_l_0: float
-    C_n_0: float
-    C_Y_beta: float
-    C_l_beta: float
-    C_n_beta: float
-    C_Y_p: float
-    C_l_p: float
-    C_n_p: float
-    C_Y_r: float
-    C_l_r: float
-    C_n_r: float
-    C_Y_delta_a: float
-    C_l_delta_a: float
-    C_n_delta_a: float
     g: float = GRAVITY_M_S2
     # Derived (computed in __post_init__; not constructor arguments).
     gamma_0: float = field(default=0.0, init=False)
@@ -245,7 +158,7 @@ def coefficients_from_airframe(params: Any) -> X8Coefficients:
     unset parameter: a blank thesis entry must be filled in the airframe data, not guessed here.
     """
     values: dict[str, float] = {}
-    for name in _AIRFRAME_FIELDS:
+    for name in X8_SYMBOLS:
         raw = _lookup(params, name)
         if raw is None:
             raise ValueError(f"airframe parameter {name!r} is missing or unset; the X-8 model needs it")
