@@ -5,12 +5,14 @@ tighter than the X-8 can turn (about 64 m at 19 m/s and 30 deg of bank), so trac
 is makes the NMPC cut every corner late and overshoot. :func:`refine_plan` keeps what the plan
 means - pass each node at its planned time - and makes the geometry flyable:
 
-* every corner is replaced by a circular fillet tangent to both legs, of radius
+* every corner becomes a circular fillet tangent to both legs, of radius
   ``V^2 / (g tan(bank_rad))`` for the legs' planned ground speed ``V`` (a steady wind only
   shifts the air-relative speed, so in a steady turn the bank needed is that of the ground
   path); a fillet is shrunk when the legs are too short for it;
-* the node is passed at the fillet's midpoint (the point of the flyable path nearest to the
-  node, ``R (1 / cos(delta / 2) - 1)`` inside it) at the node's planned arrival time;
+* the node is passed over, at the fillet's midpoint, at the node's planned arrival time: the
+  corner is moved out along its bisector so that the fillet passes through the node (a fillet
+  about the node itself would pass ``R (1 / cos(delta / 2) - 1)`` inside it, at sharp corners
+  the edge of its radio range, on a path shorter and so slower than the plan's);
 * a hold of at least ``min_loop_fraction`` of a turn circle becomes whole loops of a circle
   through the node (tangent to the path there), so the UAV stays near the node for the hold;
   a shorter hold is absorbed in the next leg's speed;
@@ -43,6 +45,7 @@ FloatArray = NDArray[np.float64]
 _LINE, _ARC = 0, 1
 _MIN_LEG_M = 1.0
 _SIZING_PASSES = 4
+_APEX_PASSES = 8
 
 
 class RefineError(ValueError):
@@ -305,7 +308,8 @@ def _refine(pts: FloatArray, times: FloatArray, holds: FloatArray, index: list[i
     ``start`` = (way, loop seconds, loop speed, entry radius): the entry turn the short (way 1)
     or the long way (-1) round, after whole loops at the start when the loop seconds are > 0."""
     n = len(pts)
-    ne = pts[:, 0:2]
+    nodes_ne = pts[:, 0:2]
+    ne = _corners_over_nodes(nodes_ne, leg_speed, s)
     legs = np.diff(ne, axis=0)
     leg_len = np.linalg.norm(legs, axis=1)
     dirs = legs / leg_len[:, None]
@@ -345,31 +349,24 @@ def _refine(pts: FloatArray, times: FloatArray, holds: FloatArray, index: list[i
                 path.knot(t_turn, float(pts[0, 2]))
     for k in range(1, n):
         last = k == n - 1
-        delta = 0.0 if last else _turn_angle(dirs[k - 1], dirs[k])
-        side = 1.0 if delta >= 0.0 else -1.0  # N-E axes: a positive cross product turns right
-        if abs(delta) < 1e-3:
+        f = None if last else _fillet(ne[k], dirs[k - 1], dirs[k], float(leg_len[k - 1]), float(leg_len[k]),
+                                      s.turn_radius_m(float(max(leg_speed[k - 1], leg_speed[k]))), s)
+        if f is None:
             path.line(here, ne[k])
             node_pt, node_dir, r = ne[k], dirs[k - 1], s.turn_radius_m(float(leg_speed[k - 1]))
+            side = 1.0
             here = ne[k]
         else:
-            r = s.turn_radius_m(float(max(leg_speed[k - 1], leg_speed[k])))
-            half = math.tan(min(abs(delta), math.radians(170.0)) / 2.0)
-            t_len = min(r * half, s.max_leg_fraction * min(leg_len[k - 1], leg_len[k]))
-            r = t_len / half
-            a = ne[k] - dirs[k - 1] * t_len
-            path.line(here, a)
-            center = a + r * side * np.array([-dirs[k - 1, 1], dirs[k - 1, 0]])
-            ang0 = math.atan2(a[1] - center[1], a[0] - center[0])
-            node_ang = ang0 + side * abs(delta) / 2.0
-            path.arc(center, r, ang0, side * abs(delta) / 2.0)
-            node_pt = center + r * np.array([math.cos(node_ang), math.sin(node_ang)])
-            node_dir = side * np.array([-math.sin(node_ang), math.cos(node_ang)])
-            here = ne[k] + dirs[k] * t_len
+            r, side = f.radius_m, math.copysign(1.0, f.sweep_rad)
+            path.line(here, f.start_ne)
+            path.arc(f.center_ne, r, f.start_ang_rad, f.sweep_rad / 2.0)
+            node_pt, node_dir = f.apex()
+            here = f.end_ne
         radii.append(float(r))
         path.knot(float(times[k]), float(pts[k, 2]))
         passages.append(NodePassage(index=index[k], pos_ned_m=(float(node_pt[0]), float(node_pt[1]),
                                                                float(pts[k, 2])),
-                                    t_s=float(times[k]), miss_m=float(np.linalg.norm(node_pt - ne[k]))))
+                                    t_s=float(times[k]), miss_m=float(np.linalg.norm(node_pt - nodes_ne[k]))))
         # A hold: whole loops at the leg's speed, on a circle of about the turn radius.
         loop_v = float(leg_speed[k - 1] if last else max(leg_speed[k - 1], leg_speed[k]))
         turns = holds[k] * loop_v / (2.0 * math.pi * r)
@@ -380,10 +377,70 @@ def _refine(pts: FloatArray, times: FloatArray, holds: FloatArray, index: list[i
             loop_ang0 = math.atan2(node_pt[1] - loop_center[1], node_pt[0] - loop_center[0])
             path.arc(loop_center, loop_r, loop_ang0, side * 2.0 * math.pi * loops)
             path.knot(float(times[k] + holds[k]), float(pts[k, 2]))
-        if abs(delta) >= 1e-3:
-            path.arc(center, r, node_ang, side * abs(delta) / 2.0)
+        if f is not None:
+            path.arc(f.center_ne, r, f.start_ang_rad + f.sweep_rad / 2.0, f.sweep_rad / 2.0)
     path.line_on()
     return path.build(tuple(passages), tuple(radii))
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class _Fillet:
+    """The circular turn at a corner, tangent to both legs: from ``start_ne`` on the incoming leg,
+    about ``center_ne``, through ``sweep_rad`` (> 0 to the right), to ``end_ne`` on the outgoing one."""
+
+    start_ne: FloatArray
+    end_ne: FloatArray
+    center_ne: FloatArray
+    radius_m: float
+    start_ang_rad: float
+    sweep_rad: float
+
+    def apex(self) -> tuple[FloatArray, FloatArray]:
+        """The fillet's midpoint and the path's direction there."""
+        ang = self.start_ang_rad + self.sweep_rad / 2.0
+        sign = math.copysign(1.0, self.sweep_rad)
+        return (self.center_ne + self.radius_m * np.array([math.cos(ang), math.sin(ang)]),
+                sign * np.array([-math.sin(ang), math.cos(ang)]))
+
+
+def _fillet(corner_ne: FloatArray, d_in: FloatArray, d_out: FloatArray, len_in_m: float, len_out_m: float,
+            radius_m: float, s: RefineSettings) -> _Fillet | None:
+    """The fillet of ``radius_m`` at ``corner_ne`` between legs of unit directions ``d_in`` and ``d_out``,
+    shrunk so that it takes at most ``max_leg_fraction`` of either leg; ``None`` for no turn."""
+    delta = _turn_angle(d_in, d_out)
+    if abs(delta) < 1e-3:
+        return None
+    side = 1.0 if delta >= 0.0 else -1.0  # N-E axes: a positive cross product turns right
+    half = math.tan(min(abs(delta), math.radians(170.0)) / 2.0)
+    t_len = min(radius_m * half, s.max_leg_fraction * min(len_in_m, len_out_m))
+    r = t_len / half
+    start = corner_ne - d_in * t_len
+    center = start + r * side * np.array([-d_in[1], d_in[0]])
+    return _Fillet(start_ne=start, end_ne=corner_ne + d_out * t_len, center_ne=center, radius_m=r,
+                   start_ang_rad=math.atan2(start[1] - center[1], start[0] - center[0]),
+                   sweep_rad=side * abs(delta))
+
+
+def _corners_over_nodes(nodes_ne: FloatArray, leg_speed: FloatArray, s: RefineSettings) -> FloatArray:
+    """The corners of the refined path: each waypoint between two legs moved out along its corner's
+    bisector until the fillet's midpoint lies on the waypoint.
+
+    A fillet about the waypoint itself passes ``R (1 / cos(delta / 2) - 1)`` inside it: 100-250 m
+    at the 120-170 deg corners of crude plans, the edge of a node's radio range, and the path made
+    that much shorter slows the reference below the plan's speed. Moving the corner out passes
+    over every node on a path a little longer than the crude one. Each pass moves every corner by
+    its fillet's miss; a fillet held to ``max_leg_fraction`` of its legs grows by less than half
+    of what its corner moves, so the passes converge."""
+    corners = nodes_ne.copy()
+    for _ in range(_APEX_PASSES):
+        for k in range(1, len(corners) - 1):
+            leg_in, leg_out = corners[k] - corners[k - 1], corners[k + 1] - corners[k]
+            len_in, len_out = float(np.linalg.norm(leg_in)), float(np.linalg.norm(leg_out))
+            f = _fillet(corners[k], leg_in / len_in, leg_out / len_out, len_in, len_out,
+                        s.turn_radius_m(float(max(leg_speed[k - 1], leg_speed[k]))), s)
+            if f is not None:
+                corners[k] = corners[k] + (nodes_ne[k] - f.apex()[0])
+    return corners
 
 
 def _vertices(start_ned_m: tuple[float, float, float], start_s: float, waypoints: Sequence[TimedWaypoint]

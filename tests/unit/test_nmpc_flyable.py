@@ -30,7 +30,7 @@ def _lateral_acc(ref: object, t_s: np.ndarray) -> np.ndarray:
     return np.asarray(cross / np.maximum(np.hypot(v[:, 0], v[:, 1]), 1e-9))
 
 
-def test_box_corners_are_filleted_within_the_turn_radius_and_nodes_passed_on_time() -> None:
+def test_box_corners_are_filleted_within_the_turn_radius_and_nodes_passed_over_on_time() -> None:
     settings = RefineSettings()
     plan = legs_plan("u1", BOX, 18.0)
     ref = refine_plan(plan.tokens, settings)
@@ -38,34 +38,52 @@ def test_box_corners_are_filleted_within_the_turn_radius_and_nodes_passed_on_tim
     assert [p.t_s for p in ref.passages] == pytest.approx(arrivals)
     t = np.arange(0.0, plan.finish_s, 0.01)
     pos, vel = ref.sample(t)
+    speeds = ref.speeds_m_s
     # Continuous, and the velocity is the derivative of the position.
-    assert np.max(np.linalg.norm(np.diff(pos, axis=0), axis=1)) < 0.01 * 18.5
+    assert np.max(np.linalg.norm(np.diff(pos, axis=0), axis=1)) < 0.01 * 1.01 * speeds.max()
     assert np.max(np.abs(np.gradient(pos, t, axis=0)[5:-5] - vel[5:-5])) < 0.3
     # Turns flown at the design bank at most (speed jumps at the node knots are tangential).
-    speeds = ref.speeds_m_s
     bank_max = math.atan(float(np.max(_lateral_acc(ref, t)[2:-2])) / GRAVITY_M_S2)
     assert bank_max <= settings.bank_rad + math.radians(1.0)
-    assert speeds.min() > 15.0 and speeds.max() <= 18.0 + 1e-9  # shorter path, same times
-    # Each corner node is passed on the fillet's midpoint, R (sqrt 2 - 1) inside the 90 deg corner.
+    # The fillets pass over the nodes: the path is a little longer than the crude one, never slower.
+    assert speeds.min() >= 18.0 - 1e-9 and speeds.max() < 19.0
     for passage, r, node in zip(ref.passages[:-1], ref.radii_m, BOX[1:], strict=False):
         assert r == pytest.approx(settings.turn_radius_m(18.0), rel=0.1)
-        assert passage.miss_m == pytest.approx(r * (math.sqrt(2.0) - 1.0), rel=1e-6)
+        assert passage.miss_m < 0.5
         at = ref.sample(np.array([passage.t_s]))[0][0]
-        assert math.dist(at[:2], node[:2]) == pytest.approx(passage.miss_m, abs=0.05)
+        assert math.dist(at[:2], node[:2]) < 0.5
     # The last node (no turn) is reached exactly, at its height.
     end = ref.sample(np.array([arrivals[-1]]))[0][0]
     assert end == pytest.approx(np.array(BOX[-1]), abs=1e-6)
-    # Off the raw polyline only inside the corners.
-    assert np.max(cross_track_to_polyline_m(pos, np.array(BOX))) <= max(p.miss_m for p in ref.passages) + 0.1
+    # Off the raw polyline only about the corners, by well under a turn radius.
+    assert np.max(cross_track_to_polyline_m(pos, np.array(BOX))) < 0.4 * min(ref.radii_m)
+
+
+@pytest.mark.parametrize("turn_deg", [128.0, 150.0, 165.0])
+def test_sharp_corners_pass_over_the_node_without_slowing_the_reference(turn_deg: float) -> None:
+    """Crude plans turn 120-170 deg at nodes: a fillet about the node would pass it 100-250 m
+    inside (the edge of radio range) and fly the leg slower than planned."""
+    out = math.radians(180.0 - turn_deg)
+    corner = (1000.0, 0.0, -100.0)
+    after = (corner[0] - 900.0 * math.cos(out), 900.0 * math.sin(out), -100.0)
+    plan = legs_plan("u1", [(0.0, 0.0, -100.0), corner, after], 18.0)
+    ref = refine_plan(plan.tokens, RefineSettings())
+    node = ref.passages[0]
+    assert node.miss_m < 1.0
+    assert math.dist(ref.sample(np.array([node.t_s]))[0][0][:2], corner[:2]) < 1.0
+    assert ref.speeds_m_s.min() >= 18.0 - 1e-9  # every leg at the plan's speed or faster
+    assert ref.speeds_m_s.max() < 1.2 * 18.0
 
 
 def test_fillets_shrink_on_short_legs_without_overlapping() -> None:
     zigzag = [(0.0, 0.0, -100.0), (300.0, 0.0, -100.0), (300.0, 60.0, -100.0), (600.0, 60.0, -100.0)]
     ref = refine_plan(legs_plan("u1", zigzag, 18.0).tokens, RefineSettings(max_leg_fraction=0.45))
-    # Tangent length R tan(45 deg) = R limited to 45 % of the 60 m leg.
-    assert ref.radii_m[0] == pytest.approx(27.0) and ref.radii_m[1] == pytest.approx(27.0)
+    # Tangent length R tan(45 deg) held to 45 % of the 60 m leg (a little longer with the corners
+    # moved out over the nodes).
+    assert ref.radii_m[0] == pytest.approx(27.0, rel=0.05) and ref.radii_m[1] == pytest.approx(27.0, rel=0.05)
+    assert max(p.miss_m for p in ref.passages) < 0.5
     pos = ref.path_points(0.5)
-    assert np.max(cross_track_to_polyline_m(pos, np.array(zigzag))) < 27.0 * (math.sqrt(2) - 1) + 0.1
+    assert np.max(cross_track_to_polyline_m(pos, np.array(zigzag))) < 0.5 * 27.0
 
 
 def test_a_long_hold_is_flown_as_loops_through_the_node() -> None:
