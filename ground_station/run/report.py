@@ -4,7 +4,8 @@ Layout::
 
     summary.json              mission time, end reason, per-UAV final state and distance flown,
                               data delivered per node, every replan (times, planner wall time,
-                              adopted or not, why), every upload, link statistics per UAV
+                              adopted or not, why), every upload, link statistics per UAV,
+                              lowest battery against the reserve and least separation per pair
     tlogs/<uav>.tlog          MAVLink of each UAV's link, both directions (pymavlink tlog)
     missions/<uav>.plan       the UAV's last confirmed mission, QGroundControl .plan
     missions/<uav>.waypoints  the same, WPL 110 (MAVProxy ``wp load``)
@@ -35,6 +36,7 @@ from ground_station.agent.telemetry import TrackPoint
 from ground_station.run.custody import custody_accounting
 from ground_station.run.fly import FlyRun
 from ground_station.run.plots import write_plots
+from ground_station.run.safety import safety_summary
 from protocol.mission import MAV_CMD_NAV_WAYPOINT, write_qgc_plan, write_wpl
 from protocol.plan import plan_to_json
 
@@ -205,6 +207,7 @@ def build_summary(run: FlyRun) -> dict[str, Any]:
     summary["uplinks"] = [asdict(r) for u in agent.uplinks.values() for r in u.records]
     summary["deliberation_overruns"] = [asdict(o) for o in agent.agent.overruns]
     summary["station"] = _station_faults(run, agent, delivered)
+    summary["safety"] = safety_summary(sc, agent.telemetry.history)
     summary["custody"] = custody_accounting(
         run.node_custody,
         {uav_id: c.get("status") for uav_id, c in run.companions.items()},
