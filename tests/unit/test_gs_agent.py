@@ -12,17 +12,15 @@ from pathlib import Path
 import pytest
 
 from ground_station.agent.fleet_view import FleetView
-from ground_station.agent.link import TlogWriter, UavLink
+from ground_station.agent.link import UavLink
 from ground_station.agent.planner import (
     BASE_DATA_TIMELINE,
-    NODES_TIMELINE,
     PLAN_TIMELINE,
-    PlannerReactor,
     PlannerSettings,
     mission_timeline,
     plan_of,
 )
-from ground_station.agent.telemetry import TelemetryReactor, UavTelemetry, state_timeline, state_token
+from ground_station.agent.telemetry import TelemetryReactor, state_timeline
 from ground_station.agent.uplink import UplinkReactor
 from ground_station.agent.world import BaseStationReactor
 from ground_station.ledger import DataLedger
@@ -31,12 +29,17 @@ from ground_station.planning.problem import problem_from_scenario
 from protocol.clock import ManualClock
 from protocol.frames import to_alt_mm, to_lat_e7, to_lon_e7
 from protocol.mavlink import MavEndpoint, open_udp_endpoint
-from protocol.plan import Plan, plan_to_json
 from protocol.scenario import Scenario, load_scenario
-from protocol.trex import Agent, Interval, Reactor, Token
-
-REPO = Path(__file__).resolve().parents[2]
-SCENARIO = REPO / "scenarios" / "thesis_static.toml"
+from protocol.trex import Agent
+from tests.unit._gs_agent_rig import (
+    SCENARIO,
+    Feeder,
+    Recorder,
+    plan_token,
+    planner_agent,
+    state_at,
+    vehicle_and_link,
+)
 
 
 @pytest.fixture(scope="module")
@@ -44,41 +47,11 @@ def scenario() -> Scenario:
     return load_scenario(SCENARIO)
 
 
-class Recorder(Reactor):
-    """Subscribes to timelines and keeps every observation it gets."""
-
-    def __init__(self, timelines: list[str]) -> None:
-        super().__init__("recorder", external_timelines=timelines)
-        self.seen: list[Token] = []
-
-    def handle_observation(self, token: Token) -> None:
-        self.seen.append(token)
-
-
-class Feeder(Reactor):
-    """Owns timelines and posts, at the next tick, the tokens a test queues."""
-
-    def __init__(self, timelines: list[str]) -> None:
-        super().__init__("feeder", internal_timelines=timelines)
-        self.queue: list[Token] = []
-
-    def synchronize(self, tick: int) -> None:
-        for token in self.queue:
-            self.post_observation(token)
-        self.queue = []
-
-
 @pytest.fixture
 def udp_pair(tmp_path: Path) -> Iterator[tuple[MavEndpoint, UavLink]]:
     """A 'vehicle' endpoint listening on loopback and the ground station's link to it."""
-    vehicle = open_udp_endpoint(listen=("127.0.0.1", 0), system_id=1, component_id=1)
-    gcs = open_udp_endpoint(connect=vehicle.local_address, system_id=255, component_id=190)
-    link = UavLink("uav1", gcs, target_system=1, tlog=TlogWriter(tmp_path / "uav1.tlog"))
-    try:
-        yield vehicle, link
-    finally:
-        link.close()
-        vehicle.close()
+    with vehicle_and_link(tmp_path, "uav1", system_id=1, component_id=1) as pair:
+        yield pair
 
 
 def test_telemetry_reactor_turns_mavlink_into_state(
@@ -137,40 +110,17 @@ def test_telemetry_reactor_turns_mavlink_into_state(
     assert "GLOBAL_POSITION_INT" in types and "HEARTBEAT" in types  # both directions are logged
 
 
-def _state(scenario: Scenario, uav_id: str, pos: tuple[float, float, float], t_s: float) -> Token:
-    uav = scenario.uav(uav_id)
-    tel = UavTelemetry(
-        uav_id=uav_id,
-        capacity_propulsion_j=uav.battery_propulsion_j,
-        capacity_transceiver_j=uav.battery_transceiver_j,
-        t_s=t_s,
-        vel_ned_m_s=(19.0, 0.0, 0.0),
-        mode=10,
-    )
-    return state_token(tel, pos, t_s, ())
-
-
 def test_planner_plans_then_replans_when_a_node_is_collected(scenario: Scenario) -> None:
-    uav_ids = [u.id for u in scenario.uavs]
-    feeder = Feeder(
-        [state_timeline(u) for u in uav_ids]
-        + [mission_timeline(u) for u in uav_ids]
-        + [BASE_DATA_TIMELINE, NODES_TIMELINE]
-    )
     fleet = FleetView(scenario, capture_radius_m=50.0)
-    planner = PlannerReactor(
+    agent, feeder, planner, recorder = planner_agent(
         scenario,
         PlannerSettings(method="fast", replan_period_s=1000.0, budget_wall_s=0.2, latency_ticks=2),
         fleet,
     )
-    recorder = Recorder([PLAN_TIMELINE])
-    agent = Agent(
-        "gs", ManualClock(), period_s=1.0, reactors=[feeder, planner, recorder], deliberation_wait_s=None
-    )
     agent.step()  # no UAV state yet: nothing to plan from
     assert planner.records == []
     for u in scenario.uavs:
-        feeder.queue.append(_state(scenario, u.id, u.start_pos_ned_m, 1.0))
+        feeder.queue.append(state_at(scenario, u.id, u.start_pos_ned_m, 1.0))
     agent.step()  # tick 1: states dispatched, deliberation starts
     agent.step()
     assert recorder.seen == []  # latency 2: not yet
@@ -184,7 +134,7 @@ def test_planner_plans_then_replans_when_a_node_is_collected(scenario: Scenario)
     # planner replans without them, and the new plan (finishing far earlier) replaces the first.
     targets = {uav_id: first.uav(uav_id).visits[0] for uav_id in ("uav1", "uav2")}
     for uav_id, node_id in targets.items():
-        feeder.queue.append(_state(scenario, uav_id, scenario.node(node_id).pos_ned_m, 4.0))
+        feeder.queue.append(state_at(scenario, uav_id, scenario.node(node_id).pos_ned_m, 4.0))
     for _ in range(4):  # ticks 4-7: events, but within min_event_gap_s (5 s) of the last adoption
         agent.step()
     assert len(planner.records) == 1
@@ -232,7 +182,7 @@ def test_uplink_puts_the_plan_on_the_autopilot(scenario: Scenario) -> None:
             assert link.wait_received(60, 10.0), "no 60 telemetry messages (over 1 s: a heartbeat among them)"
             agent.step()
             assert recorder.seen[-1].params["mode"] == "LOITER"  # where the vehicle starts
-            feeder.queue.append(_plan_token(plan, 0.0))
+            feeder.queue.append(plan_token(plan, 0.0))
             agent.step()  # plan dispatched, upload starts
             agent.step()  # latency 1: the confirmed upload is collected
             assert [r.result for r in uplink.records] == ["success"]
@@ -249,7 +199,7 @@ def test_uplink_puts_the_plan_on_the_autopilot(scenario: Scenario) -> None:
             agent.step()
             assert recorder.seen[-1].params["mode"] == "AUTO"
             sent = link.endpoint.stats().frames_sent
-            feeder.queue.append(_plan_token(plan, 2.0, plan_id=2))
+            feeder.queue.append(plan_token(plan, 2.0, plan_id=2))
             agent.step()
             agent.step()
             agent.step()
@@ -257,17 +207,6 @@ def test_uplink_puts_the_plan_on_the_autopilot(scenario: Scenario) -> None:
             assert link.endpoint.stats().frames_sent - sent == 3  # one heartbeat per tick, no transfer
         finally:
             link.close()
-
-
-def _plan_token(plan: Plan, t_s: float, plan_id: int = 1) -> Token:
-    plan = dataclasses.replace(plan, plan_id=plan_id)
-    return Token(
-        timeline=PLAN_TIMELINE,
-        predicate="Plan",
-        start=Interval.singleton(t_s),
-        end=Interval.from_s(t_s),
-        params={"plan_id": plan_id, "plan_json": plan_to_json(plan).decode(), "collected": ()},
-    )
 
 
 def test_base_station_posts_what_the_ledger_holds(tmp_path: Path) -> None:
@@ -292,24 +231,12 @@ def test_planner_retires_a_uav_whose_battery_cannot_fly_any_route(scenario: Scen
     infeasible for it, plans again without it, and uav2 gets every node (of the two left, which
     one UAV can fly within the planning horizon)."""
     scenario = scenario.model_copy(update={"nodes": tuple(n for n in scenario.nodes if n.id in ("n1", "n3"))})
-    uav_ids = [u.id for u in scenario.uavs]
-    feeder = Feeder(
-        [state_timeline(u) for u in uav_ids]
-        + [mission_timeline(u) for u in uav_ids]
-        + [BASE_DATA_TIMELINE, NODES_TIMELINE]
-    )
-    planner = PlannerReactor(
-        scenario,
-        PlannerSettings(method="fast", replan_period_s=1000.0, budget_wall_s=0.2, latency_ticks=1),
-        FleetView(scenario, capture_radius_m=50.0),
-    )
-    recorder = Recorder([PLAN_TIMELINE])
-    agent = Agent(
-        "gs", ManualClock(), period_s=1.0, reactors=[feeder, planner, recorder], deliberation_wait_s=None
+    agent, feeder, planner, recorder = planner_agent(
+        scenario, PlannerSettings(method="fast", replan_period_s=1000.0, budget_wall_s=0.2, latency_ticks=1)
     )
     low = scenario.uav("uav1")
     for u in scenario.uavs:
-        token = _state(scenario, u.id, u.start_pos_ned_m, 0.0)
+        token = state_at(scenario, u.id, u.start_pos_ned_m, 0.0)
         if u.id == "uav1":
             energy_j = low.battery_reserve_01 * low.battery_propulsion_j + 2000.0
             token = dataclasses.replace(token, params={**token.params, "battery_propulsion_j": energy_j})

@@ -9,48 +9,19 @@ from __future__ import annotations
 
 import pytest
 
-from ground_station.agent.fleet_view import FleetView
-from ground_station.agent.planner import (
-    BASE_DATA_TIMELINE,
-    NODES_TIMELINE,
-    PLAN_TIMELINE,
-    PlannerReactor,
-    PlannerSettings,
-    mission_timeline,
-    plan_of,
-)
-from ground_station.agent.telemetry import state_timeline
+from ground_station.agent.planner import PlannerSettings, plan_of
 from ground_station.planning.milp import MilpPlanner
-from protocol.clock import ManualClock
-from protocol.scenario import Scenario, load_scenario
-from protocol.trex import Agent
-from tests.unit.test_gs_agent import SCENARIO, Feeder, Recorder, _state
-
-
-def _rig(scenario: Scenario) -> tuple[Agent, Feeder, PlannerReactor, Recorder]:
-    uav_ids = [u.id for u in scenario.uavs]
-    feeder = Feeder(
-        [state_timeline(u) for u in uav_ids]
-        + [mission_timeline(u) for u in uav_ids]
-        + [BASE_DATA_TIMELINE, NODES_TIMELINE]
-    )
-    planner = PlannerReactor(
-        scenario,
-        PlannerSettings(method="fast", replan_period_s=3.0, budget_wall_s=0.01, latency_ticks=1),
-        FleetView(scenario, capture_radius_m=50.0),
-    )
-    recorder = Recorder([PLAN_TIMELINE])
-    agent = Agent(
-        "gs", ManualClock(), period_s=1.0, reactors=[feeder, planner, recorder], deliberation_wait_s=None
-    )
-    return agent, feeder, planner, recorder
+from protocol.scenario import load_scenario
+from tests.unit._gs_agent_rig import SCENARIO, planner_agent, state_at
 
 
 def test_no_plan_found_keeps_the_current_plan_and_is_recorded(monkeypatch: pytest.MonkeyPatch) -> None:
     scenario = load_scenario(SCENARIO)
-    agent, feeder, planner, recorder = _rig(scenario)
+    agent, feeder, planner, recorder = planner_agent(
+        scenario, PlannerSettings(method="fast", replan_period_s=3.0, budget_wall_s=0.01, latency_ticks=1)
+    )
     for u in scenario.uavs:
-        feeder.queue.append(_state(scenario, u.id, u.start_pos_ned_m, 0.0))
+        feeder.queue.append(state_at(scenario, u.id, u.start_pos_ned_m, 0.0))
     for _ in range(3):
         agent.step()
     assert len(recorder.seen) == 1 and planner.records[0].adopted

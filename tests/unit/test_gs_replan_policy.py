@@ -4,7 +4,6 @@ clock, and does not hand a node to the other UAV for a small gain."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -12,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from ground_station.agent.fleet_view import EventKind, FleetView, ReplanThresholds, behind_plan_s, planned_at
-from ground_station.agent.link import TlogWriter, UavLink
-from ground_station.agent.planner import fleet_at_start, worth_adopting
+from ground_station.agent.link import UavLink
+from ground_station.agent.planner import PLAN_TIMELINE, fleet_at_start, worth_adopting
 from ground_station.agent.telemetry import TelemetryReactor, state_timeline
 from ground_station.planning.fast import FastPlanner
 from ground_station.planning.problem import problem_from_scenario, with_fleet_state
@@ -24,10 +23,8 @@ from protocol.mavlink import MavEndpoint, open_udp_endpoint
 from protocol.mavlink.messages import CustodyEvent, custody_report_message
 from protocol.plan import Plan, UavPlan
 from protocol.scenario import Scenario, load_scenario
-from protocol.trex import Agent, Reactor, Token
-
-REPO = Path(__file__).resolve().parents[2]
-SCENARIO = REPO / "scenarios" / "thesis_static.toml"
+from protocol.trex import Agent
+from tests.unit._gs_agent_rig import SCENARIO, Feeder, Recorder, plan_token, vehicle_and_link
 
 
 @pytest.fixture(scope="module")
@@ -35,27 +32,12 @@ def scenario() -> Scenario:
     return load_scenario(SCENARIO)
 
 
-class Recorder(Reactor):
-    def __init__(self, timelines: list[str]) -> None:
-        super().__init__("recorder", external_timelines=timelines)
-        self.seen: list[Token] = []
-
-    def handle_observation(self, token: Token) -> None:
-        self.seen.append(token)
-
-
 @pytest.fixture
 def companion_and_link(tmp_path: Path) -> Iterator[tuple[MavEndpoint, UavLink]]:
     """A 'vehicle' endpoint speaking as the UAV's companion (component 191) and the ground
     station's link to it, on loopback."""
-    vehicle = open_udp_endpoint(listen=("127.0.0.1", 0), system_id=2, component_id=191)
-    gcs = open_udp_endpoint(connect=vehicle.local_address, system_id=255, component_id=190)
-    link = UavLink("uav2", gcs, target_system=2, tlog=TlogWriter(tmp_path / "uav2.tlog"))
-    try:
-        yield vehicle, link
-    finally:
-        link.close()
-        vehicle.close()
+    with vehicle_and_link(tmp_path, "uav2", system_id=2, component_id=191) as pair:
+        yield pair
 
 
 def test_custody_report_collects_a_node_the_uav_passed_outside_the_capture_radius(
@@ -292,20 +274,9 @@ def test_upload_in_guided_leaves_the_vehicle_to_its_companion(scenario: Scenario
     from ground_station.agent.uplink import COMPANION_TAKEOVER_S, UplinkReactor
     from ground_station.planning.fast import FastPlanner
     from protocol.mavlink.modes import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PlaneMode
-    from protocol.plan import plan_to_json
-    from protocol.trex import Interval
     from tests.integration.vehicle_harness import port_of, running_vehicles
 
-    plan = dataclasses.replace(
-        FastPlanner().plan(problem_from_scenario(scenario), time_limit_s=0.5), plan_id=1
-    )
-    plan_token = Token(
-        timeline="plan",
-        predicate="Plan",
-        start=Interval.singleton(0.0),
-        end=Interval.from_s(0.0),
-        params={"plan_id": 1, "plan_json": plan_to_json(plan).decode(), "collected": ()},
-    )
+    plan = FastPlanner().plan(problem_from_scenario(scenario), time_limit_s=0.5)
     with running_vehicles(("uav1",), rtf=10.0, param_overrides={"AMPE_FS_OFB_TOUT": 0.0}) as (_h, vehicles):
         gcs = open_udp_endpoint(connect=("127.0.0.1", port_of(vehicles[0])), system_id=255, component_id=190)
         link = UavLink("uav1", gcs, target_system=1)
@@ -317,7 +288,7 @@ def test_upload_in_guided_leaves_the_vehicle_to_its_companion(scenario: Scenario
                 ltp=scenario.ltp,
                 capacities_j={"uav1": (uav.battery_propulsion_j, uav.battery_transceiver_j)},
             )
-            feeder = _Feeder(["plan"])
+            feeder = Feeder([PLAN_TIMELINE])
             uplink = UplinkReactor("uav1", link, ltp=scenario.ltp, acceptance_radius_m=20.0, clock=clock)
             recorder = Recorder([state_timeline("uav1")])
             agent = Agent(
@@ -334,7 +305,7 @@ def test_upload_in_guided_leaves_the_vehicle_to_its_companion(scenario: Scenario
             assert link.wait_received(link.received + 60, 10.0), "telemetry stopped"
             agent.step()
             assert recorder.seen[-1].params["mode"] == "GUIDED"
-            feeder.queue.append(plan_token)
+            feeder.queue.append(plan_token(plan, 0.0))
             agent.step()  # plan dispatched, upload starts
             agent.step()  # the confirmed upload is collected
             record = uplink.records[-1]
@@ -357,19 +328,6 @@ def test_upload_in_guided_leaves_the_vehicle_to_its_companion(scenario: Scenario
             assert vehicles[0].mode == PlaneMode.AUTO
         finally:
             link.close()
-
-
-class _Feeder(Reactor):
-    """Owns timelines and posts, at the next tick, the tokens a test queues."""
-
-    def __init__(self, timelines: list[str]) -> None:
-        super().__init__("feeder", internal_timelines=timelines)
-        self.queue: list[Token] = []
-
-    def synchronize(self, tick: int) -> None:
-        for token in self.queue:
-            self.post_observation(token)
-        self.queue = []
 
 
 def test_the_next_plan_starts_where_each_uav_will_be_when_it_is_on_board(scenario: Scenario) -> None:
