@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import pytest
+
+from ground_station.run import ports
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
@@ -29,23 +30,16 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(skip_slow)
 
 
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
-
-
 @pytest.fixture
 def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that was free a moment ago."""
-    return _free_port(socket.SOCK_DGRAM)
+    return ports.free_udp_port()
 
 
 @pytest.fixture
 def free_tcp_port() -> int:
     """A TCP port on 127.0.0.1 that was free a moment ago (zenoh endpoints)."""
-    return _free_port(socket.SOCK_STREAM)
+    return ports.free_tcp_port()
 
 
 class ProcessGroup:

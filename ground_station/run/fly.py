@@ -2,7 +2,9 @@
 
 Step by step:
 
-1. load the scenario; make the run folder (``runs/<scenario>-<UTC timestamp>/`` by default);
+1. load the scenario; claim the run folder (``runs/<scenario>-<UTC timestamp>/`` by default, a
+   new one per run even when two start in the same second; a folder that holds another run is
+   refused, see :func:`claim_run_dir`);
 2. start one ``ampe-link`` per UAV with the UAV's ``link`` profile, towards the port that
    vehicle will listen on, and put the emulator's delays and rates on mission time (see
    :mod:`ground_station.run.link_control`); make the run's signing key (``keys/link.key``);
@@ -42,12 +44,13 @@ time counts ``real_time_factor`` times over in mission time (as in the thesis' c
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import math
+import os
 import shutil
 import signal
-import socket
 import sys
 import time
 from collections.abc import Callable
@@ -63,6 +66,7 @@ from ground_station.run.children import Child, ChildError, ChildGroup
 from ground_station.run.clock import ScaledWallClock
 from ground_station.run.custody import node_custody_from_events
 from ground_station.run.link_control import LinkControlError, link_stats, scale_to_mission_time
+from ground_station.run.ports import free_tcp_port, free_udp_blocks
 from ground_station.run.station import Recovery, Station, StationError, StationWiring
 from protocol.bus import ZenohBus, ZenohSettings
 from protocol.errors import InputError
@@ -136,9 +140,38 @@ class FlyRun:
     node_custody: dict[str, Any] | None = None  # each node's custody, as ampe-sim said at its end
 
 
+RUN_CLAIM_FILE = "run.pid"
+"""Made exclusively in a run folder by the run that writes there (holding its process id): two
+runs never share a folder, its ledger, plans, station state or signing key."""
+
+
 def default_run_dir(scenario_path: Path, root: Path = Path("runs")) -> Path:
-    name = scenario_path.stem
-    return root / f"{name}-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}"
+    """A new, empty run folder ``<root>/<scenario>-<UTC timestamp>``, made here; ``-2``, ``-3``, ...
+    is appended when another run made that folder first (two runs started in the same second)."""
+    stem = f"{scenario_path.stem}-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}"
+    root.mkdir(parents=True, exist_ok=True)
+    for k in itertools.count(1):
+        path = root / (stem if k == 1 else f"{stem}-{k}")
+        try:
+            path.mkdir()
+        except FileExistsError:
+            continue
+        return path
+    raise AssertionError("unreachable")  # itertools.count never ends
+
+
+def claim_run_dir(out: Path) -> None:
+    """Make ``out`` this run's folder: :data:`RUN_CLAIM_FILE` created exclusively, or an
+    :class:`InputError` when another run (finished or running) already writes there."""
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        fd = os.open(out / RUN_CLAIM_FILE, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    except FileExistsError:
+        raise InputError(
+            str(out), "--out", f"already holds a run ({RUN_CLAIM_FILE}); give a new folder"
+        ) from None
+    with os.fdopen(fd, "w") as claim:
+        claim.write(f"{os.getpid()}\n")
 
 
 def program(name: str) -> str:
@@ -162,37 +195,6 @@ def vehicle_link_params(real_time_factor: float) -> list[str]:
         f"AMPE_MIS_TOUT_MS={max(100, round(10_000 / real_time_factor))}",
         "AMPE_FS_GCS_ACT=0",
     ]
-
-
-def _free_udp_blocks(blocks: int, count: int, stride: int) -> list[int]:
-    """``blocks`` base ports, each with ``count`` free UDP ports ``stride`` apart, all distinct."""
-    chosen: list[int] = []
-    taken: set[int] = set()
-    while len(chosen) < blocks:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            probe.bind(("127.0.0.1", 0))
-            base = int(probe.getsockname()[1])
-        ports = [base + stride * k for k in range(count)]
-        if ports[-1] > 65_535 - stride or taken & set(ports) or not all(_udp_free(p) for p in ports):
-            continue
-        chosen.append(base)
-        taken.update(ports)
-    return chosen
-
-
-def _udp_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        try:
-            sock.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def _free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def agent_settings_for(scenario: Scenario, real_time_factor: float) -> CommonAgentSettings:
@@ -221,7 +223,7 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
         )
     _check_faults(scenario, settings.faults)
     out = settings.out_dir
-    out.mkdir(parents=True, exist_ok=True)
+    claim_run_dir(out)
     run = FlyRun(scenario=scenario, scenario_path=scenario_path, settings=settings)
     handler = logging.FileHandler(out / "ground_station.log")
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
@@ -239,7 +241,7 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
         until_s = scenario.scenario.duration_s if settings.until_s is None else settings.until_s
         # Everything the vehicles talk to is up before the simulator starts, so no mission time
         # passes while the ground station gets ready.
-        gcs_port, companion_port = _free_udp_blocks(2, len(scenario.uavs), SIM_PORT_STRIDE)
+        gcs_port, companion_port = free_udp_blocks(2, len(scenario.uavs), SIM_PORT_STRIDE)
         # The long-range link is signed MAVLink 2: one key for the run, made here (mode 0600).
         keys = out / "keys"
         keys.mkdir(mode=0o700, exist_ok=True)
@@ -266,7 +268,7 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
             )
             run.link_params[uav.id] = scale_to_mission_time(int(relay.ready["control_port"]), rtf)
             ground_ports[uav.id] = int(relay.ready["ground_port"])
-        zenoh_endpoint = f"tcp/127.0.0.1:{_free_tcp_port()}"
+        zenoh_endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
         bus = ZenohBus.open(ZenohSettings(mode="router", listen_endpoints=(zenoh_endpoint,)))
         sim = children.start(
             "sim",

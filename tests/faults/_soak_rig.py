@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import re
 import selectors
-import socket
 import subprocess
 import sys
 import threading
@@ -32,6 +31,7 @@ from typing import Any
 
 import psutil
 
+from ground_station.run.ports import free_tcp_port, free_udp_blocks
 from protocol.bus import ZenohBus, ZenohSettings
 from protocol.clock import LockstepClockMaster, LockstepSettings
 from protocol.scenario import load_scenario
@@ -107,32 +107,6 @@ def soak_scenario(source: Path, dest: Path, *, until_s: float, planner_method: s
     return dest
 
 
-def _free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
-
-
-def _udp_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        try:
-            sock.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-        return True
-
-
-def _free_port_grids(count: int) -> tuple[int, int]:
-    """``ampe-sim``'s first ground-station and companion ports: ``count`` free UDP ports each,
-    every :data:`PORT_STRIDE` th (the simulator's layout), that were free a moment ago."""
-    for base in range(20000, 60000, 97):
-        ports = [base + offset + PORT_STRIDE * k for offset in (0, 5) for k in range(count)]
-        if all(_udp_free(p) for p in ports):
-            return base, base + 5
-    raise RuntimeError("no free UDP ports for the simulator")
-
-
 def _ready_event(proc: subprocess.Popen[str], log: Path) -> dict[str, Any]:
     """The ``{"event": "ready"}`` line a program prints on stdout when it is up."""
     assert proc.stdout is not None
@@ -161,14 +135,14 @@ def run_soak(scenario: Path, work: Path, *, until_s: float, planner_method: str 
     work.mkdir(parents=True, exist_ok=True)
     soak_path = soak_scenario(scenario, work / "soak.toml", until_s=until_s, planner_method=planner_method)
     uav_ids = [u.id for u in load_scenario(soak_path).uavs]
-    endpoint = f"tcp/127.0.0.1:{_free_tcp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     bus = ZenohBus.open(ZenohSettings(mode="router", listen_endpoints=(endpoint,)))
     master = LockstepClockMaster(bus, LockstepSettings(
         step_s=SIM_STEP_S, until_s=until_s, expected_participants=("sim", "station"),
         participant_timeout_s=30.0, start_timeout_s=READY_TIMEOUT_S))
     procs: dict[str, subprocess.Popen[str]] = {}
     logs = {name: (work / f"{name}.log").open("w") for name in ("sim", "station")}
-    gcs_port, companion_port = _free_port_grids(len(uav_ids))
+    gcs_port, companion_port = free_udp_blocks(2, len(uav_ids), PORT_STRIDE)
     try:
         # The clock first: the simulator and the station block in their join until it releases both.
         master.start()
