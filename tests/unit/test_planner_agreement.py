@@ -8,7 +8,6 @@ planners themselves that decide.
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any
 
 import pytest
 
@@ -22,17 +21,12 @@ from ground_station.planning import (
     precheck,
     validate_plan,
 )
-
-
-def _line(d_m: float, **params: Any) -> PlanningProblem:
-    base: dict[str, Any] = dict(dt_s=10.0, horizon_steps=4, d_vel=4, d_con=4)
-    base.update(params)
-    return make_problem(nodes={"n1": (d_m, 0.0, -100.0)}, uavs={"u1": (-10.0, 0.0, -100.0)}, **base)
+from tests.unit._planner_cases import tiny_case
 
 
 def _battery(usable_j: float) -> PlanningProblem:
     # >= 4 steps at >= alpha * v_min: at least 706 m of flight, about 760 m at the band's top
-    p = _line(300.0, d_vel=8)
+    p = tiny_case(300.0, d_vel=8)
     u = p.uavs[0]
     cap = usable_j / (1.0 - u.battery_reserve_01)
     return replace(p, uavs=(replace(u, battery_propulsion_j=cap, capacity_propulsion_j=cap),))
@@ -56,10 +50,10 @@ def _buffer(horizon_steps: int) -> PlanningProblem:
 
 
 CASES = [
-    ("near node", _line(300.0), True),
-    ("node at 370 m", _line(370.0), True),
-    ("node beyond the horizon", _line(400.0), False),
-    ("node far beyond the horizon", _line(415.0), False),
+    ("near node", tiny_case(300.0), True),
+    ("node at 370 m", tiny_case(370.0), True),
+    ("node beyond the horizon", tiny_case(400.0), False),
+    ("node far beyond the horizon", tiny_case(415.0), False),
     ("battery enough", _battery(5.0 * 1000.0), True),
     ("battery short", _battery(5.0 * 650.0), False),
     ("buffer, time for a delivery pass", _buffer(8), True),

@@ -23,6 +23,7 @@ from ground_station.planning.fast import ground
 from ground_station.planning.schedule import Schedule, objective_terms, schedule_to_plan
 from ground_station.planning.timing import time_jointly, time_routing
 from protocol.plan import Plan
+from tests.unit._planner_cases import tiny_case, tiny_two_uav_case
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 
@@ -64,14 +65,7 @@ def test_goals_carry_over_to_a_replan_with_a_moved_node() -> None:
 
 
 def test_combined_proves_the_optimum_of_a_tiny_case() -> None:
-    problem = make_problem(
-        nodes={"n1": (350.0, 0.0, -100.0)},
-        uavs={"u1": (-10.0, 0.0, -100.0)},
-        dt_s=10.0,
-        horizon_steps=4,
-        d_vel=4,
-        d_con=4,
-    )
+    problem = tiny_case()
     plan = CombinedPlanner().plan(problem, time_limit_s=20.0)
     optimum = MilpPlanner().plan(problem, time_limit_s=20.0)
     assert plan.gap is not None and plan.gap <= 1e-3
@@ -116,14 +110,7 @@ def test_background_run_reports_an_infeasible_mission() -> None:
 
 
 def test_combined_proves_a_two_uav_optimum_by_decomposition_alone() -> None:
-    problem = make_problem(
-        nodes={"n1": (350.0, 0.0, -100.0), "n2": (0.0, 350.0, -100.0)},
-        uavs={"u1": (-10.0, -20.0, -100.0), "u2": (-10.0, 20.0, -100.0)},
-        dt_s=10.0,
-        horizon_steps=5,
-        d_vel=4,
-        d_con=4,
-    )
+    problem = tiny_two_uav_case()
     plan = CombinedPlanner(monolithic=False).plan(problem, time_limit_s=15.0)
     optimum = MilpPlanner(mip_rel_gap=0.0).plan(problem, time_limit_s=25.0)
     assert optimum.gap is not None and optimum.gap <= 1e-6

@@ -12,6 +12,7 @@ from ground_station.planning import FastPlanner, InfeasibleMission, load_problem
 from ground_station.planning.fast import first_conflict, ground_uav
 from ground_station.planning.schedule import BASE, UavSchedule
 from protocol.plan import CustodyKind, Predicate, plan_from_json, plan_to_json
+from tests.unit._planner_cases import buffer_of_two_case
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 
@@ -60,13 +61,7 @@ def test_plan_format_tokens_path_resources_and_json_round_trip() -> None:
 
 def test_buffer_of_two_messages_forces_a_delivery_pass() -> None:
     # one UAV, three nodes, buffer of two messages: it must pass the base before the third
-    problem = make_problem(
-        nodes={"a": (600.0, 0.0, -100.0), "b": (600.0, 400.0, -100.0), "c": (0.0, 600.0, -100.0)},
-        uavs={"u1": (-60.0, -60.0, -100.0)},
-        uav_changes={"buffer_bits": 20.0e6},
-        data_flow=True,
-        horizon_steps=60,
-    )
+    problem = buffer_of_two_case()
     plan = FastPlanner().plan(problem)
     assert validate_plan(plan, problem) == []
     up = plan.uav("u1")

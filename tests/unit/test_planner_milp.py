@@ -6,7 +6,6 @@ from __future__ import annotations
 import itertools
 import time
 from dataclasses import replace
-from typing import Any
 
 import highspy
 import numpy as np
@@ -18,20 +17,13 @@ from ground_station.planning import (
     MilpModel,
     MilpParts,
     MilpPlanner,
-    PlanningProblem,
     make_problem,
     validate_plan,
 )
 from ground_station.planning.feasibility import objective_lower_bound
 from ground_station.planning.optimality import BoundNotApplicable, decomposition_bound
 from ground_station.planning.schedule import BASE, schedule_to_plan
-
-
-def _tiny(**params: Any) -> PlanningProblem:
-    """One UAV beside the base, one node 350 m north; 4 steps of 10 s, square speed polyhedron."""
-    base: dict[str, Any] = dict(dt_s=10.0, horizon_steps=4, d_vel=4, d_con=4)
-    base.update(params)
-    return make_problem(nodes={"n1": (350.0, 0.0, -100.0)}, uavs={"u1": (-10.0, 0.0, -100.0)}, **base)
+from tests.unit._planner_cases import tiny_case, tiny_two_uav_case
 
 
 def _brute_force(model: MilpModel) -> float:
@@ -70,7 +62,7 @@ def _brute_force(model: MilpModel) -> float:
 
 
 def test_milp_optimum_equals_brute_force_on_a_tiny_case() -> None:
-    problem = _tiny()
+    problem = tiny_case()
     model = MilpModel(problem)
     res = model.solve(time_limit_s=30.0, mip_rel_gap=0.0)
     assert res.objective is not None and res.gap is not None
@@ -79,7 +71,7 @@ def test_milp_optimum_equals_brute_force_on_a_tiny_case() -> None:
 
 
 def test_milp_plan_passes_the_independent_validator() -> None:
-    problem = _tiny()
+    problem = tiny_case()
     plan = MilpPlanner().plan(problem, time_limit_s=30.0)
     assert validate_plan(plan, problem) == []
     assert plan.uav("u1").visits == ("n1",)
@@ -87,7 +79,7 @@ def test_milp_plan_passes_the_independent_validator() -> None:
 
 
 def test_parts_switch_changes_the_model() -> None:
-    problem = _tiny()
+    problem = tiny_case()
     full = MilpModel(problem)
     no_acc = MilpModel(problem, parts=MilpParts(acceleration=False, resources=False))
     assert no_acc.lp.num_col < full.lp.num_col
@@ -114,16 +106,7 @@ def test_warm_start_is_accepted_and_reported_as_first_incumbent() -> None:
 
 
 def test_data_flow_tiny_case_delivers_everything_and_validates() -> None:
-    problem = make_problem(
-        nodes={"n1": (300.0, 0.0, -100.0)},
-        uavs={"u1": (-10.0, 0.0, -100.0)},
-        dt_s=10.0,
-        horizon_steps=6,
-        d_vel=4,
-        d_con=4,
-        data_flow=True,
-        c_sensor_bps=1.0e6,
-    )
+    problem = tiny_case(300.0, horizon_steps=6, data_flow=True, c_sensor_bps=1.0e6)
     plan = MilpPlanner(parts=MilpParts(connectivity_iff=False)).plan(problem, time_limit_s=30.0)
     assert validate_plan(plan, problem) == []
     delivered = sum(c.bits for c in plan.custody if c.to_id == BASE)
@@ -131,13 +114,13 @@ def test_data_flow_tiny_case_delivers_everything_and_validates() -> None:
 
 
 def test_too_short_horizon_is_infeasible_for_the_milp() -> None:
-    problem = _tiny(horizon_steps=3)
+    problem = tiny_case(horizon_steps=3)
     with pytest.raises(InfeasibleMission):
         MilpPlanner().plan(problem, time_limit_s=20.0)
 
 
 def test_objective_lower_bound_is_below_the_optimum() -> None:
-    problem = _tiny()
+    problem = tiny_case()
     lb = objective_lower_bound(problem)
     res = MilpModel(problem).solve(time_limit_s=30.0, mip_rel_gap=0.0)
     assert res.objective is not None
@@ -145,7 +128,7 @@ def test_objective_lower_bound_is_below_the_optimum() -> None:
 
 
 def test_decomposition_bound_is_below_the_optimum_and_proves_it_when_refined() -> None:
-    problem = _tiny()
+    problem = tiny_case()
     optimum = _brute_force(MilpModel(problem))
     relaxed = decomposition_bound(problem)
     assert relaxed.lower_bound <= optimum + 1e-6
@@ -159,14 +142,7 @@ def test_decomposition_bound_is_below_the_optimum_and_proves_it_when_refined() -
 
 
 def test_decomposition_bound_holds_for_two_uavs_against_the_proven_milp() -> None:
-    problem = make_problem(
-        nodes={"n1": (350.0, 0.0, -100.0), "n2": (0.0, 350.0, -100.0)},
-        uavs={"u1": (-10.0, -20.0, -100.0), "u2": (-10.0, 20.0, -100.0)},
-        dt_s=10.0,
-        horizon_steps=5,
-        d_vel=4,
-        d_con=4,
-    )
+    problem = tiny_two_uav_case()
     res = MilpModel(problem).solve(time_limit_s=25.0, mip_rel_gap=0.0)
     assert res.objective is not None and res.gap is not None and res.gap <= 1e-6
     got = decomposition_bound(problem, refine_until=time.perf_counter() + 20.0)
@@ -178,7 +154,7 @@ def test_decomposition_bound_holds_for_two_uavs_against_the_proven_milp() -> Non
 
 
 def test_moving_nodes_are_refused_by_the_decomposition_bound() -> None:
-    problem = _tiny()
+    problem = tiny_case()
     moving = replace(problem, nodes=(replace(problem.nodes[0], vel_ned_m_s=(1.0, 0.0, 0.0)),))
     with pytest.raises(BoundNotApplicable, match="moving nodes"):
         decomposition_bound(moving)

@@ -17,6 +17,7 @@ from ground_station.planning import (
     with_params,
 )
 from protocol.plan import CustodyKind, CustodyStep, PathSample, Plan
+from tests.unit._planner_cases import buffer_of_two_case
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 
@@ -108,13 +109,7 @@ def test_anti_collision_is_caught() -> None:
 
 
 def test_custody_errors_are_caught() -> None:
-    problem = make_problem(
-        nodes={"a": (600.0, 0.0, -100.0), "b": (600.0, 400.0, -100.0), "c": (0.0, 600.0, -100.0)},
-        uavs={"u1": (-60.0, -60.0, -100.0)},
-        uav_changes={"buffer_bits": 20.0e6},
-        data_flow=True,
-        horizon_steps=60,
-    )
+    problem = buffer_of_two_case()
     plan = FastPlanner().plan(problem)
     assert validate_plan(plan, problem) == []
     # the base sends data: it is the only sink

@@ -1,0 +1,43 @@
+"""Small planning problems the planner tests share (built with ``make_problem``).
+
+Tiny cases have few steps and a square speed polyhedron so that the thesis MILP solves them
+(or brute force enumerates them) in seconds; keyword arguments override ``make_problem``'s.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ground_station.planning import PlanningProblem, make_problem
+
+_TINY: dict[str, Any] = {"dt_s": 10.0, "horizon_steps": 4, "d_vel": 4, "d_con": 4}
+
+
+def tiny_case(node_north_m: float = 350.0, **params: Any) -> PlanningProblem:
+    """One UAV 10 m south of the base, one node ``node_north_m`` north of it; 4 steps of 10 s,
+    square speed polyhedron (``d_vel = d_con = 4``)."""
+    return make_problem(
+        nodes={"n1": (node_north_m, 0.0, -100.0)}, uavs={"u1": (-10.0, 0.0, -100.0)}, **{**_TINY, **params}
+    )
+
+
+def tiny_two_uav_case(**params: Any) -> PlanningProblem:
+    """Two UAVs beside the base (20 m west and east of it, 10 m south), a node 350 m north and
+    one 350 m east; 5 steps of 10 s, square speed polyhedron."""
+    return make_problem(
+        nodes={"n1": (350.0, 0.0, -100.0), "n2": (0.0, 350.0, -100.0)},
+        uavs={"u1": (-10.0, -20.0, -100.0), "u2": (-10.0, 20.0, -100.0)},
+        **{**_TINY, "horizon_steps": 5, **params},
+    )
+
+
+def buffer_of_two_case() -> PlanningProblem:
+    """One UAV, three nodes 600 m out and a buffer of two messages, data flow on, 60 steps: it
+    must pass the base to deliver before it can collect the third."""
+    return make_problem(
+        nodes={"a": (600.0, 0.0, -100.0), "b": (600.0, 400.0, -100.0), "c": (0.0, 600.0, -100.0)},
+        uavs={"u1": (-60.0, -60.0, -100.0)},
+        uav_changes={"buffer_bits": 20.0e6},
+        data_flow=True,
+        horizon_steps=60,
+    )
