@@ -14,18 +14,23 @@ import time
 
 
 class ScaledWallClock:
-    """``now_s() = t0_s + real_time_factor * (monotonic - epoch)``; thread-safe."""
+    """``now_s() = t0_s + real_time_factor * (monotonic - epoch_s)``; thread-safe.
 
-    def __init__(self, real_time_factor: float, *, now_s: float = 0.0) -> None:
+    ``epoch_s`` defaults to now. The monotonic clock is the machine's (``CLOCK_MONOTONIC``), so
+    a clock rebuilt in another process from :attr:`t0_s` and :attr:`epoch_s` counts the same
+    mission time (the ground station's own process and ``ampe fly``).
+    """
+
+    def __init__(self, real_time_factor: float, *, now_s: float = 0.0, epoch_s: float | None = None) -> None:
         if not real_time_factor > 0:
             raise ValueError(f"real_time_factor must be > 0, got {real_time_factor}")
         self.real_time_factor = real_time_factor
-        self._epoch_s = time.monotonic()
-        self._t0_s = now_s
+        self.epoch_s = time.monotonic() if epoch_s is None else epoch_s
+        self.t0_s = now_s
         self._stop = threading.Event()
 
     def now_s(self) -> float:
-        return self._t0_s + self.real_time_factor * (time.monotonic() - self._epoch_s)
+        return self.t0_s + self.real_time_factor * (time.monotonic() - self.epoch_s)
 
     def sleep_until(self, t_s: float) -> None:
         """Wait (on an event, so :meth:`interrupt` ends it early) until ``now_s() >= t_s``."""

@@ -29,8 +29,10 @@ Step by step:
    mission exports.
 
 Faults on demand (:class:`FaultSettings`, mission seconds after the mission start): the
-ground station crashed and restarted ``restart_after_s`` later (it recovers from the run
-folder and the vehicles, see :mod:`ground_station.run.station`), and UAVs lost for good
+ground station crashed and restarted ``restart_after_s`` later (it then runs in its own
+process, :mod:`ground_station.run.station_process`, from the start until it is killed by
+SIGKILL; the station started again here recovers from the run folder and the vehicles, see
+:mod:`ground_station.run.station`; the live progress shows from the restart), and UAVs lost for good
 (their link emulator and companion killed: the ground station hears nothing more of them,
 and the vehicle's data goes down with it).
 
@@ -51,9 +53,9 @@ import math
 import os
 import shutil
 import signal
+import subprocess
 import sys
 import time
-from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -68,6 +70,8 @@ from ground_station.run.custody import node_custody_from_events
 from ground_station.run.link_control import LinkControlError, link_stats, scale_to_mission_time
 from ground_station.run.ports import free_tcp_port, free_udp_blocks
 from ground_station.run.station import Recovery, Station, StationError, StationWiring
+from ground_station.run.station_process import MODULE as STATION_MODULE
+from ground_station.run.station_process import StationProcessConfig, write_config
 from protocol.bus import ZenohBus, ZenohSettings
 from protocol.errors import InputError
 from protocol.mavlink import generate_key_file
@@ -80,6 +84,8 @@ SIM_SYSID_BASE = 1
 SIM_PORT_STRIDE = 10  # ampe-sim's per-vehicle port offset
 COMPANION_PROGRAM = "ampe-companion"
 """The per-UAV companion daemon (:mod:`companion.cli`)."""
+STATION_PROCESS_START_S = 30.0
+"""Wall seconds the ground station's own process may take to start, on top of the first fix."""
 COMPANION_READY_TIMEOUT_S = 120.0  # it builds its NMPC first (and compiles it on a cold cache)
 COMPANION_SETPOINT_RATE_HZ = 20.0
 """The companions' agent tick and setpoint rate, in mission time: the lowest they accept. At a
@@ -312,30 +318,40 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
             zenoh_endpoint=zenoh_endpoint,
         )
         agent_settings = settings.agent or agent_settings_for(scenario, rtf)
-
-        def open_station(recover: bool) -> Station:
-            opened, _ = Station.open(
+        if settings.faults.kill_station_at_s is None:
+            station, clock = Station.open(
+                scenario,
+                wiring,
+                out,
+                settings=agent_settings,
+                first_fix_timeout_s=settings.first_fix_timeout_s,
+                real_time_factor=rtf,
+            )
+            run.started_s = station.agent.next_tick_s
+        else:
+            config = StationProcessConfig(
+                scenario_path=scenario_path,
+                run_dir=out,
+                wiring=wiring,
+                settings=agent_settings,
+                real_time_factor=rtf,
+                first_fix_timeout_s=settings.first_fix_timeout_s,
+                until_s=until_s,
+            )
+            clock = _station_process_until_killed(run, children, config)
+            station, _ = Station.open(
                 scenario,
                 wiring,
                 out,
                 settings=agent_settings,
                 first_fix_timeout_s=settings.first_fix_timeout_s,
                 clock=clock,
-                recover=recover,
+                recover=True,
             )
-            return opened
-
-        station, clock = Station.open(
-            scenario,
-            wiring,
-            out,
-            settings=agent_settings,
-            first_fix_timeout_s=settings.first_fix_timeout_s,
-            real_time_factor=rtf,
-        )
+            if station.recovery is not None:
+                run.recoveries.append(station.recovery)
         run.station, run.agent, run.ledger = station, station.agent, station.ledger
-        run.started_s = station.agent.next_tick_s
-        run.end_reason = _fly_loop(run, open_station, clock, children, sim, until_s, on_tick)
+        run.end_reason = _fly_loop(run, clock, children, sim, until_s, on_tick)
     except KeyboardInterrupt:
         run.end_reason = "interrupted"
     except ChildError as exc:
@@ -494,21 +510,64 @@ def _lose_uav(run: FlyRun, children: ChildGroup, uav_id: str, t_s: float) -> Non
     _log.warning("fault: %s lost for good at %.1f s", uav_id, t_s)
 
 
+def _station_process_until_killed(
+    run: FlyRun, children: ChildGroup, config: StationProcessConfig
+) -> ScaledWallClock:
+    """The ground station in its own process (:mod:`ground_station.run.station_process`) from the
+    start until the fault: killed by SIGKILL ``kill_station_at_s`` in (UAVs due to be lost
+    before then are lost on time meanwhile), then ``restart_after_s`` of mission time with no
+    station at all. Returns the run's mission clock, rebuilt from the one the process announced."""
+    faults = run.settings.faults
+    assert faults.kill_station_at_s is not None  # the caller's condition
+    config_path = config.run_dir / "station" / "process.json"
+    write_config(config_path, config)
+    child = children.start(
+        "station",
+        [sys.executable, "-m", STATION_MODULE, "--config", str(config_path)],
+        log_path=config.run_dir / "logs" / "station.log",
+        ready_timeout_s=config.first_fix_timeout_s + STATION_PROCESS_START_S,
+    )
+    run.children.append(child.name)
+    origin = child.ready["clock"]
+    clock = ScaledWallClock(
+        float(origin["real_time_factor"]), now_s=float(origin["t0_s"]), epoch_s=float(origin["epoch_s"])
+    )
+    run.started_s = float(child.ready["next_tick_s"])
+    kill_s = run.started_s + faults.kill_station_at_s
+    due = sorted((run.started_s + at_s, uav_id) for uav_id, at_s in faults.lose_uavs.items())
+    for at_s, uav_id in [*[d for d in due if d[0] < kill_s], (kill_s, None)]:
+        try:
+            child.proc.wait(timeout=max(0.0, (at_s - clock.now_s()) / clock.real_time_factor))
+        except subprocess.TimeoutExpired:
+            pass
+        else:
+            raise FlyError(
+                f"the ground station's process ended with code {child.proc.returncode} before the fault "
+                f"at {kill_s:.1f} s: see {child.log_path}"
+            )
+        if uav_id is not None:
+            _lose_uav(run, children, uav_id, clock.now_s())
+    child.kill()
+    run.station_crashes.append(clock.now_s())
+    _log.warning("fault: ground station process %d killed (SIGKILL) at %.1f s", child.proc.pid, clock.now_s())
+    clock.sleep_until(run.station_crashes[-1] + faults.restart_after_s)
+    return clock
+
+
 def _fly_loop(
     run: FlyRun,
-    open_station: Callable[[bool], Station],
     clock: ScaledWallClock,
     children: ChildGroup,
     sim: Child,
     until_s: float,
     on_tick: Any,
 ) -> str:
-    faults = run.settings.faults
-    to_lose = {u: run.started_s + at_s for u, at_s in faults.lose_uavs.items()}
-    kill_s = None if faults.kill_station_at_s is None else run.started_s + faults.kill_station_at_s
+    station = run.station
+    assert station is not None  # invariant: fly() opened it
+    to_lose = {
+        u: run.started_s + at_s for u, at_s in run.settings.faults.lose_uavs.items() if u not in run.uavs_lost
+    }
     while True:
-        station = run.station
-        assert station is not None  # invariant: fly() opened it
         t_s = station.agent.next_tick_s
         if t_s > until_s:
             return f"reached {until_s:g} s of mission time"
@@ -517,18 +576,6 @@ def _fly_loop(
             if t_s >= at_s:
                 _lose_uav(run, children, uav_id, clock.now_s())
                 del to_lose[uav_id]
-        if kill_s is not None and t_s >= kill_s:
-            kill_s = None
-            run.station_crashes.append(clock.now_s())
-            _log.warning("fault: ground station killed at %.1f s", clock.now_s())
-            run.endpoint_stats = station.endpoint_stats()
-            station.crash()
-            clock.sleep_until(run.station_crashes[-1] + faults.restart_after_s)
-            station = open_station(True)
-            run.station, run.agent, run.ledger = station, station.agent, station.ledger
-            if station.recovery is not None:
-                run.recoveries.append(station.recovery)
-            continue
         station.step()
         if on_tick is not None:
             on_tick(run)

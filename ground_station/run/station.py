@@ -30,8 +30,9 @@ Not recovered: a node collected while the station was down is known only once it
 companion's custody report or its delivery to the base comes in (the reports sent meanwhile
 went nowhere); until then the planner counts it as still to visit.
 
-:meth:`Station.crash` drops a station the way a crash would: sockets and sessions closed at
-once, nothing saved on the way down.
+The crash that this recovers from is a real one: ``ampe fly --kill-station-at`` runs the
+station in its own process (:mod:`ground_station.run.station_process`) and kills it with
+SIGKILL, so nothing is saved or closed on the way down.
 """
 
 from __future__ import annotations
@@ -203,9 +204,9 @@ class Station:
             }
         return out
 
-    def crash(self) -> None:
-        """Drop the station as a crash would: nothing saved, everything closed at once (links
-        first, so a transfer still running on a worker fails instead of waiting)."""
+    def close(self) -> None:
+        """The end of a run: nothing to save (the state is saved after every tick already);
+        links closed first, so a transfer still running on a worker fails instead of waiting."""
         if self.closed:
             return
         self.closed = True
@@ -215,10 +216,6 @@ class Station:
         self._bus.close()
         self.ledger.close()
         self.agent.close()
-
-    def close(self) -> None:
-        """The orderly end of a run (the state is saved after every tick already)."""
-        self.crash()
 
     # --- recovery -----------------------------------------------------------------------------
 
