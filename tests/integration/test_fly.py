@@ -7,7 +7,6 @@ import dataclasses
 import json
 import signal
 import subprocess
-import sys
 from pathlib import Path
 
 import psutil
@@ -15,10 +14,9 @@ import pytest
 
 from protocol.mission import read_qgc_plan, read_wpl
 from tests.integration._helpers.custody import assert_custody_balanced
+from tests.integration._helpers.fly import AMPE, REPO, fly_summary
 
-REPO = Path(__file__).resolve().parents[2]
 SCENARIO = REPO / "scenarios" / "thesis_static.toml"
-AMPE = str(Path(sys.executable).parent / "ampe")
 
 
 def _tlog_types(path: Path) -> dict[str, int]:
@@ -42,15 +40,7 @@ def test_fly_thesis_static_to_completion(tmp_path: Path) -> None:
     the tlogs hold both directions with position messages, the summary is consistent with the
     plan files, and the plots and .plan / .waypoints exports are written."""
     out = tmp_path / "run"
-    proc = subprocess.run(
-        [AMPE, "fly", str(SCENARIO), "--out", str(out), "--quiet"],
-        capture_output=True,
-        text=True,
-        timeout=190,
-        cwd=REPO,
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    summary = json.loads((out / "summary.json").read_text())
+    summary = fly_summary(SCENARIO, out, timeout_s=190)
     brief = {
         "end": summary["end_reason"],
         "replans": [(r["started_s"], r["adopted"], r["visits"], r["reason"]) for r in summary["replans"]],

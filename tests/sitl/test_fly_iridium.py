@@ -9,9 +9,6 @@ emulators' statistics and the ground station's telemetry logs (both directions o
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -19,10 +16,9 @@ import pytest
 from pymavlink import mavutil
 
 from protocol.mavlink import ampe_dialect
+from tests.integration._helpers.fly import REPO, fly_summary
 
-REPO = Path(__file__).resolve().parents[2]
 SCENARIO = REPO / "scenarios" / "thesis_iridium.toml"
-AMPE = str(Path(sys.executable).parent / "ampe")
 
 
 def _tlog(path: Path) -> list[Any]:
@@ -45,15 +41,7 @@ def test_fly_thesis_mission_over_iridium_with_compact_uploads(tmp_path: Path) ->
     CRC-32 on the wire are those the ground station expected; no standard mission-protocol
     upload crossed the link; the vehicle's position came at the thinned 0.5 Hz (not 4 Hz)."""
     out = tmp_path / "run"
-    proc = subprocess.run(
-        [AMPE, "fly", str(SCENARIO), "--out", str(out), "--quiet"],
-        capture_output=True,
-        text=True,
-        timeout=290,
-        cwd=REPO,
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    summary = json.loads((out / "summary.json").read_text())
+    summary = fly_summary(SCENARIO, out, timeout_s=290)
     nodes = {n: (v["collected_by"], v["delivered_bits"], v["data_bits"]) for n, v in summary["nodes"].items()}
     uploads = [u for u in summary["uplinks"] if u["operation"] not in ("unchanged", "retire")]
     brief = {

@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -13,11 +10,10 @@ import pytest
 from protocol.plan import plan_from_json
 from protocol.scenario import load_scenario
 from tests.integration._helpers.custody import assert_custody_balanced
+from tests.integration._helpers.fly import REPO, fly_summary
 
 pytestmark = pytest.mark.sitl
 
-REPO = Path(__file__).resolve().parents[2]
-AMPE = str(Path(sys.executable).parent / "ampe")
 SCENARIO = REPO / "scenarios" / "thesis_moving_two.toml"
 
 
@@ -30,15 +26,7 @@ def test_plans_meet_moving_nodes_where_they_will_be(tmp_path: Path) -> None:
     (Whether all four nodes are collected within 300 s varies from run to run with the planner's
     reassignments, so it is not asserted.)"""
     out = tmp_path / "run"
-    proc = subprocess.run(
-        [AMPE, "fly", str(SCENARIO), "--out", str(out), "--quiet"],
-        capture_output=True,
-        text=True,
-        timeout=140,
-        cwd=REPO,
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    summary = json.loads((out / "summary.json").read_text())
+    summary = fly_summary(SCENARIO, out, timeout_s=140)
     assert summary["node_reports_received"] > 100  # 4 nodes at 1 Hz of mission time
     scenario = load_scenario(SCENARIO)
     moving = {n.id: n for n in scenario.nodes if n.motion.kind != "static"}
