@@ -55,6 +55,7 @@ from ground_station.uplink import (
     CompactUplinkSettings,
     MissionResult,
     MissionUplinkClient,
+    TransferReport,
     UplinkSettings,
 )
 from protocol.clock import Clock, WallClock
@@ -379,25 +380,10 @@ class UplinkReactor(Reactor):
                 detail += f" set_current({start_seq}): {current.result}"
             mode_set, mode_detail = self._fly_mission(job.mode)
             detail += mode_detail
-        return UplinkRecord(
-            uav_id=self.uav_id,
-            plan_id=job.plan_id,
-            started_s=job.started_s,
-            finished_s=self._now_s(),
-            result=str(report.result),
-            operation=report.operation,
-            items=len(items),
-            mission_crc32=crc,
-            start_seq=start_seq,
-            mode_set=mode_set,
-            frames_sent=report.frames_sent,
-            retransmissions=report.retransmissions,
-            detail=detail.strip(),
-            visits=job.visits,
-            transfer_s=self._mission_s(report.transfer_s),
-            vehicle_plan_id=job.plan_id,
-            companion_takeover=report.ok,
-        )
+        return self._transfer_record(
+            job, report, items=len(items), mission_crc=crc, start_seq=start_seq, mode_set=mode_set,
+            detail=detail, vehicle_plan_id=job.plan_id, companion_takeover=report.ok,
+        )  # fmt: skip
 
     def _no_transfer_record(
         self,
@@ -431,6 +417,45 @@ class UplinkReactor(Reactor):
             visits=visits,
         )
 
+    def _transfer_record(
+        self,
+        job: _Job,
+        report: TransferReport,
+        *,
+        items: int,
+        mission_crc: int,
+        start_seq: int | None,
+        mode_set: bool,
+        detail: str,
+        vehicle_plan_id: int,
+        companion_takeover: bool = False,
+        bytes_sent: int = 0,
+        chunks: int = 0,
+    ) -> UplinkRecord:
+        """The record of a job that sent the plan (mission protocol or compact path): the
+        transfer's result, operation, frame counts and time (mission s) from ``report``."""
+        return UplinkRecord(
+            uav_id=self.uav_id,
+            plan_id=job.plan_id,
+            started_s=job.started_s,
+            finished_s=self._now_s(),
+            result=str(report.result),
+            operation=report.operation,
+            items=items,
+            mission_crc32=mission_crc,
+            start_seq=start_seq,
+            mode_set=mode_set,
+            frames_sent=report.frames_sent,
+            retransmissions=report.retransmissions,
+            detail=detail.strip(),
+            visits=job.visits,
+            companion_takeover=companion_takeover,
+            bytes_sent=bytes_sent,
+            chunks=chunks,
+            transfer_s=self._mission_s(report.transfer_s),
+            vehicle_plan_id=vehicle_plan_id,
+        )
+
     def _upload_compact(self, job: _Job, compact: CompactPlanUplink) -> UplinkRecord:
         """The plan's waypoints as a compact plan to the companion, which installs and verifies
         them; then AUTO if the vehicle is not flying its mission (the companion takes GUIDED
@@ -444,26 +469,12 @@ class UplinkReactor(Reactor):
             detail += mode_detail
         stats = compact.last_stats
         held = compact.installed if report.ok else None
-        return UplinkRecord(
-            uav_id=self.uav_id,
-            plan_id=job.plan_id,
-            started_s=job.started_s,
-            finished_s=self._now_s(),
-            result=str(report.result),
-            operation=report.operation,
-            items=0 if held is None else len(held.items),
-            mission_crc32=0 if held is None else held.mission_crc32,
-            start_seq=None,
-            mode_set=mode_set,
-            frames_sent=report.frames_sent,
-            retransmissions=report.retransmissions,
-            detail=detail.strip(),
-            visits=job.visits,
-            bytes_sent=0 if stats is None else stats.bytes,
-            chunks=0 if stats is None else stats.chunks,
-            transfer_s=self._mission_s(report.transfer_s),
-            vehicle_plan_id=wire_id,
-        )
+        return self._transfer_record(
+            job, report, items=0 if held is None else len(held.items),
+            mission_crc=0 if held is None else held.mission_crc32, start_seq=None, mode_set=mode_set,
+            detail=detail, vehicle_plan_id=wire_id,
+            bytes_sent=0 if stats is None else stats.bytes, chunks=0 if stats is None else stats.chunks,
+        )  # fmt: skip
 
     def _mission_s(self, protocol_s: float | None) -> float | None:
         return None if protocol_s is None else protocol_s * self._time_scale
