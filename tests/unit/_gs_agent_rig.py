@@ -1,8 +1,9 @@
 """Pieces the ground-station agent tests build their agents from.
 
 Reactors that record and feed timelines, a 'vehicle' UDP endpoint with the ground station's link
-to it, State and Plan tokens as the agent's reactors post them, and the planner agent (feeder,
-planner reactor, plan recorder) on a manual clock.
+to it (or the link to an emulated autopilot), State and Plan tokens as the agent's reactors post
+them, the planner agent (feeder, planner reactor, plan recorder) and the uplink agent (telemetry,
+plan feeder, uplink reactor, recorder) on a manual clock.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import dataclasses
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 from ground_station.agent.fleet_view import FleetView
 from ground_station.agent.link import TlogWriter, UavLink
@@ -22,12 +24,15 @@ from ground_station.agent.planner import (
     PlannerSettings,
     mission_timeline,
 )
-from ground_station.agent.telemetry import UavTelemetry, state_timeline, state_token
+from ground_station.agent.telemetry import TelemetryReactor, UavTelemetry, state_timeline, state_token
+from ground_station.agent.uplink import UplinkReactor
 from protocol.clock import ManualClock
 from protocol.mavlink import MavEndpoint, open_udp_endpoint
 from protocol.plan import Plan, plan_to_json
 from protocol.scenario import Scenario
 from protocol.trex import Agent, Interval, Reactor, Token
+from sim_bridge.vehicle import Vehicle
+from tests.integration.vehicle_harness import port_of
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIO = REPO / "scenarios" / "thesis_static.toml"
@@ -71,6 +76,18 @@ def vehicle_and_link(
     finally:
         link.close()
         vehicle.close()
+
+
+@contextmanager
+def link_to_vehicle(vehicle: Vehicle, uav_id: str = "uav1") -> Iterator[UavLink]:
+    """The ground station's link (system 255, component 190) to a running emulated autopilot
+    (:func:`tests.integration.vehicle_harness.running_vehicles`); closed on exit."""
+    gcs = open_udp_endpoint(connect=("127.0.0.1", port_of(vehicle)), system_id=255, component_id=190)
+    link = UavLink(uav_id, gcs, target_system=1)
+    try:
+        yield link
+    finally:
+        link.close()
 
 
 def state_at(scenario: Scenario, uav_id: str, pos: tuple[float, float, float], t_s: float) -> Token:
@@ -119,3 +136,26 @@ def planner_agent(
         "gs", ManualClock(), period_s=1.0, reactors=[feeder, planner, recorder], deliberation_wait_s=None
     )
     return agent, feeder, planner, recorder
+
+
+def uplink_agent(
+    scenario: Scenario, link: UavLink, clock: ManualClock, recorded: list[str], **uplink_options: Any
+) -> tuple[Agent, Feeder, UplinkReactor, Recorder]:
+    """An agent on ``clock`` (1 s ticks) of the telemetry of ``link``'s UAV, a feeder of plans,
+    the uplink reactor towards it (acceptance radius 20 m; ``uplink_options`` for the rest) and
+    a recorder of the ``recorded`` timelines."""
+    uav = scenario.uav(link.uav_id)
+    telemetry = TelemetryReactor(
+        {uav.id: link},
+        ltp=scenario.ltp,
+        capacities_j={uav.id: (uav.battery_propulsion_j, uav.battery_transceiver_j)},
+    )
+    feeder = Feeder([PLAN_TIMELINE])
+    uplink = UplinkReactor(
+        uav.id, link, ltp=scenario.ltp, acceptance_radius_m=20.0, clock=clock, **uplink_options
+    )
+    recorder = Recorder(recorded)
+    agent = Agent(
+        "gs", clock, period_s=1.0, reactors=[telemetry, feeder, uplink, recorder], deliberation_wait_s=None
+    )
+    return agent, feeder, uplink, recorder

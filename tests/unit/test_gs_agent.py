@@ -15,29 +15,28 @@ from ground_station.agent.fleet_view import FleetView
 from ground_station.agent.link import UavLink
 from ground_station.agent.planner import (
     BASE_DATA_TIMELINE,
-    PLAN_TIMELINE,
     PlannerSettings,
     mission_timeline,
     plan_of,
 )
 from ground_station.agent.telemetry import TelemetryReactor, state_timeline
-from ground_station.agent.uplink import UplinkReactor
 from ground_station.agent.world import BaseStationReactor
 from ground_station.ledger import DataLedger
 from ground_station.planning.fast import FastPlanner
 from ground_station.planning.problem import problem_from_scenario
 from protocol.clock import ManualClock
 from protocol.frames import to_alt_mm, to_lat_e7, to_lon_e7
-from protocol.mavlink import MavEndpoint, open_udp_endpoint
+from protocol.mavlink import MavEndpoint
 from protocol.scenario import Scenario, load_scenario
 from protocol.trex import Agent
 from tests.unit._gs_agent_rig import (
     SCENARIO,
-    Feeder,
     Recorder,
+    link_to_vehicle,
     plan_token,
     planner_agent,
     state_at,
+    uplink_agent,
     vehicle_and_link,
 )
 
@@ -155,58 +154,40 @@ def test_planner_plans_then_replans_when_a_node_is_collected(scenario: Scenario)
 def test_uplink_puts_the_plan_on_the_autopilot(scenario: Scenario) -> None:
     """Over real UDP to the emulated autopilot: upload, verify, set current, AUTO; a second plan with
     the same visits leaves the mission alone."""
-    from tests.integration.vehicle_harness import port_of, running_vehicles
+    from tests.integration.vehicle_harness import running_vehicles
 
     plan = FastPlanner().plan(problem_from_scenario(scenario))
-    with running_vehicles(("uav1",), rtf=10.0) as (_host, vehicles):
-        gcs = open_udp_endpoint(connect=("127.0.0.1", port_of(vehicles[0])), system_id=255, component_id=190)
-        link = UavLink("uav1", gcs, target_system=1)
-        try:
-            clock = ManualClock()
-            uav = scenario.uav("uav1")
-            capacities = {"uav1": (uav.battery_propulsion_j, uav.battery_transceiver_j)}
-            telemetry = TelemetryReactor({"uav1": link}, ltp=scenario.ltp, capacities_j=capacities)
-            feeder = Feeder([PLAN_TIMELINE])
-            uplink = UplinkReactor(
-                "uav1", link, ltp=scenario.ltp, acceptance_radius_m=20.0, clock=clock, lead_s=0.0
-            )
-            recorder = Recorder([mission_timeline("uav1"), state_timeline("uav1")])
-            agent = Agent(
-                "gs",
-                clock,
-                period_s=1.0,
-                reactors=[telemetry, feeder, uplink, recorder],
-                deliberation_wait_s=None,
-            )
-            agent.step()  # heartbeat: the vehicle starts streaming to us
-            assert link.wait_received(60, 10.0), "no 60 telemetry messages (over 1 s: a heartbeat among them)"
-            agent.step()
-            assert recorder.seen[-1].params["mode"] == "LOITER"  # where the vehicle starts
-            feeder.queue.append(plan_token(plan, 0.0))
-            agent.step()  # plan dispatched, upload starts
-            agent.step()  # latency 1: the confirmed upload is collected
-            assert [r.result for r in uplink.records] == ["success"]
-            record = uplink.records[0]
-            assert record.operation == "upload" and record.mode_set
-            missions = [t for t in recorder.seen if t.timeline == mission_timeline("uav1")]
-            assert missions[-1].params["result"] == "success" and missions[-1].params["plan_id"] == 1
-            held = uplink.client.vehicle_mission
-            assert held is not None and len(held) == record.items
-            assert vehicles[0].mode == 10  # AUTO
-            assert vehicles[0].mission_current >= 1
-            # once telemetry shows AUTO, a plan with the same nodes in the same order sends nothing
-            assert link.wait_received(link.received + 60, 10.0), "telemetry stopped"
-            agent.step()
-            assert recorder.seen[-1].params["mode"] == "AUTO"
-            sent = link.endpoint.stats().frames_sent
-            feeder.queue.append(plan_token(plan, 2.0, plan_id=2))
-            agent.step()
-            agent.step()
-            agent.step()
-            assert uplink.records[-1].operation == "unchanged"
-            assert link.endpoint.stats().frames_sent - sent == 3  # one heartbeat per tick, no transfer
-        finally:
-            link.close()
+    with running_vehicles(("uav1",), rtf=10.0) as (_host, vehicles), link_to_vehicle(vehicles[0]) as link:
+        agent, feeder, uplink, recorder = uplink_agent(
+            scenario, link, ManualClock(), [mission_timeline("uav1"), state_timeline("uav1")], lead_s=0.0
+        )
+        agent.step()  # heartbeat: the vehicle starts streaming to us
+        assert link.wait_received(60, 10.0), "no 60 telemetry messages (over 1 s: a heartbeat among them)"
+        agent.step()
+        assert recorder.seen[-1].params["mode"] == "LOITER"  # where the vehicle starts
+        feeder.queue.append(plan_token(plan, 0.0))
+        agent.step()  # plan dispatched, upload starts
+        agent.step()  # latency 1: the confirmed upload is collected
+        assert [r.result for r in uplink.records] == ["success"]
+        record = uplink.records[0]
+        assert record.operation == "upload" and record.mode_set
+        missions = [t for t in recorder.seen if t.timeline == mission_timeline("uav1")]
+        assert missions[-1].params["result"] == "success" and missions[-1].params["plan_id"] == 1
+        held = uplink.client.vehicle_mission
+        assert held is not None and len(held) == record.items
+        assert vehicles[0].mode == 10  # AUTO
+        assert vehicles[0].mission_current >= 1
+        # once telemetry shows AUTO, a plan with the same nodes in the same order sends nothing
+        assert link.wait_received(link.received + 60, 10.0), "telemetry stopped"
+        agent.step()
+        assert recorder.seen[-1].params["mode"] == "AUTO"
+        sent = link.endpoint.stats().frames_sent
+        feeder.queue.append(plan_token(plan, 2.0, plan_id=2))
+        agent.step()
+        agent.step()
+        agent.step()
+        assert uplink.records[-1].operation == "unchanged"
+        assert link.endpoint.stats().frames_sent - sent == 3  # one heartbeat per tick, no transfer
 
 
 def test_base_station_posts_what_the_ledger_holds(tmp_path: Path) -> None:

@@ -12,19 +12,26 @@ import pytest
 
 from ground_station.agent.fleet_view import EventKind, FleetView, ReplanThresholds, behind_plan_s, planned_at
 from ground_station.agent.link import UavLink
-from ground_station.agent.planner import PLAN_TIMELINE, fleet_at_start, worth_adopting
+from ground_station.agent.planner import fleet_at_start, worth_adopting
 from ground_station.agent.telemetry import TelemetryReactor, state_timeline
 from ground_station.planning.fast import FastPlanner
 from ground_station.planning.problem import problem_from_scenario, with_fleet_state
 from protocol.clock import ManualClock
 from protocol.fleet import UavState
 from protocol.frames import to_alt_mm, to_lat_e7, to_lon_e7
-from protocol.mavlink import MavEndpoint, open_udp_endpoint
+from protocol.mavlink import MavEndpoint
 from protocol.mavlink.messages import CustodyEvent, custody_report_message
 from protocol.plan import Plan, UavPlan
 from protocol.scenario import Scenario, load_scenario
 from protocol.trex import Agent
-from tests.unit._gs_agent_rig import SCENARIO, Feeder, Recorder, plan_token, vehicle_and_link
+from tests.unit._gs_agent_rig import (
+    SCENARIO,
+    Recorder,
+    link_to_vehicle,
+    plan_token,
+    uplink_agent,
+    vehicle_and_link,
+)
 
 
 @pytest.fixture(scope="module")
@@ -271,63 +278,47 @@ def test_upload_in_guided_leaves_the_vehicle_to_its_companion(scenario: Scenario
     autopilot fly the mission untimed until the companion takes it back); no companion confirms
     the plan, so half COMPANION_TAKEOVER_S later its timing goes again, and COMPANION_TAKEOVER_S
     later the vehicle is handed to AUTO, its mission."""
-    from ground_station.agent.uplink import COMPANION_TAKEOVER_S, UplinkReactor
+    from ground_station.agent.uplink import COMPANION_TAKEOVER_S
     from ground_station.planning.fast import FastPlanner
     from protocol.mavlink.modes import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PlaneMode
-    from tests.integration.vehicle_harness import port_of, running_vehicles
+    from tests.integration.vehicle_harness import running_vehicles
 
     plan = FastPlanner().plan(problem_from_scenario(scenario), time_limit_s=0.5)
-    with running_vehicles(("uav1",), rtf=10.0, param_overrides={"AMPE_FS_OFB_TOUT": 0.0}) as (_h, vehicles):
-        gcs = open_udp_endpoint(connect=("127.0.0.1", port_of(vehicles[0])), system_id=255, component_id=190)
-        link = UavLink("uav1", gcs, target_system=1)
-        try:
-            clock = ManualClock()
-            uav = scenario.uav("uav1")
-            telemetry = TelemetryReactor(
-                {"uav1": link},
-                ltp=scenario.ltp,
-                capacities_j={"uav1": (uav.battery_propulsion_j, uav.battery_transceiver_j)},
-            )
-            feeder = Feeder([PLAN_TIMELINE])
-            uplink = UplinkReactor("uav1", link, ltp=scenario.ltp, acceptance_radius_m=20.0, clock=clock)
-            recorder = Recorder([state_timeline("uav1")])
-            agent = Agent(
-                "gs",
-                clock,
-                period_s=1.0,
-                reactors=[telemetry, feeder, uplink, recorder],
-                deliberation_wait_s=None,
-            )
-            agent.step()  # heartbeat: the vehicle starts streaming to us
-            assert link.wait_received(60, 10.0), "no telemetry from the vehicle"
-            guided = (float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(PlaneMode.GUIDED))
-            assert uplink._command(176, guided), "the vehicle refused GUIDED"
-            assert link.wait_received(link.received + 60, 10.0), "telemetry stopped"
-            agent.step()
-            assert recorder.seen[-1].params["mode"] == "GUIDED"
-            feeder.queue.append(plan_token(plan, 0.0))
-            agent.step()  # plan dispatched, upload starts
-            agent.step()  # the confirmed upload is collected
-            record = uplink.records[-1]
-            assert (record.result, record.operation, record.companion_takeover) == ("success", "upload", True)
-            assert vehicles[0].mode == PlaneMode.GUIDED and uplink.client.vehicle_mission is not None
-            sent = link.endpoint.stats().frames_sent
-            clock.advance(COMPANION_TAKEOVER_S / 2)  # half-way: the timing goes again
-            agent.step()
-            agent.step()
-            upload = uplink._upload
-            assert upload is not None and upload.conversion is not None
-            timing_frames = len(upload.conversion.waypoint_times) + 1  # the times and the summary
-            assert link.endpoint.stats().frames_sent - sent == 2 + timing_frames  # and 2 heartbeats
-            assert len(uplink.records) == 1 and vehicles[0].mode == PlaneMode.GUIDED  # still the companion's
-            clock.advance(COMPANION_TAKEOVER_S / 2)
-            agent.step()  # the hand-back is dispatched
-            agent.step()  # and collected
-            back = uplink.records[-1]
-            assert (back.operation, back.result, back.mode_set) == ("hand_back", "success", True), back
-            assert vehicles[0].mode == PlaneMode.AUTO
-        finally:
-            link.close()
+    overrides = {"AMPE_FS_OFB_TOUT": 0.0}
+    with (
+        running_vehicles(("uav1",), rtf=10.0, param_overrides=overrides) as (_h, vehicles),
+        link_to_vehicle(vehicles[0]) as link,
+    ):
+        clock = ManualClock()
+        agent, feeder, uplink, recorder = uplink_agent(scenario, link, clock, [state_timeline("uav1")])
+        agent.step()  # heartbeat: the vehicle starts streaming to us
+        assert link.wait_received(60, 10.0), "no telemetry from the vehicle"
+        guided = (float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(PlaneMode.GUIDED))
+        assert uplink._command(176, guided), "the vehicle refused GUIDED"
+        assert link.wait_received(link.received + 60, 10.0), "telemetry stopped"
+        agent.step()
+        assert recorder.seen[-1].params["mode"] == "GUIDED"
+        feeder.queue.append(plan_token(plan, 0.0))
+        agent.step()  # plan dispatched, upload starts
+        agent.step()  # the confirmed upload is collected
+        record = uplink.records[-1]
+        assert (record.result, record.operation, record.companion_takeover) == ("success", "upload", True)
+        assert vehicles[0].mode == PlaneMode.GUIDED and uplink.client.vehicle_mission is not None
+        sent = link.endpoint.stats().frames_sent
+        clock.advance(COMPANION_TAKEOVER_S / 2)  # half-way: the timing goes again
+        agent.step()
+        agent.step()
+        upload = uplink._upload
+        assert upload is not None and upload.conversion is not None
+        timing_frames = len(upload.conversion.waypoint_times) + 1  # the times and the summary
+        assert link.endpoint.stats().frames_sent - sent == 2 + timing_frames  # and 2 heartbeats
+        assert len(uplink.records) == 1 and vehicles[0].mode == PlaneMode.GUIDED  # still the companion's
+        clock.advance(COMPANION_TAKEOVER_S / 2)
+        agent.step()  # the hand-back is dispatched
+        agent.step()  # and collected
+        back = uplink.records[-1]
+        assert (back.operation, back.result, back.mode_set) == ("hand_back", "success", True), back
+        assert vehicles[0].mode == PlaneMode.AUTO
 
 
 def test_the_next_plan_starts_where_each_uav_will_be_when_it_is_on_board(scenario: Scenario) -> None:
