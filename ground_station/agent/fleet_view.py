@@ -16,6 +16,10 @@ lags when the simulator falls behind): the fleet state reports it dead, so the p
 it and gives its unvisited nodes to the others, and a plan that still flies it is stale
 (``LOST``). What it collected stays collected: that data went down with it unless delivered.
 A UAV heard again is alive again.
+
+Batteries: a UAV that drains faster than the planners' energy model (:mod:`.drain`) is given
+to them with the usable energy that model can spend at its measured drain ratio, and its plan's
+predicted battery is checked in the same units.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from enum import StrEnum
 import numpy as np
 
 from ground_station.agent.base_radio import message_name
+from ground_station.agent.drain import DrainEstimator, planning_battery_j
 from protocol.fleet import FleetState, NodeState, UavState
 from protocol.plan import Plan, Predicate, UavPlan
 from protocol.scenario import Scenario
@@ -96,6 +101,14 @@ class FleetView:
         self._fix_seen: dict[str, tuple[float, float]] = {}  # uav -> (its fix time, station time first seen)
         self.uavs: dict[str, _Uav] = {u.id: _Uav() for u in scenario.uavs}
         self._capacity_j = {u.id: u.battery_propulsion_j for u in scenario.uavs}
+        self._reserve_j = {u.id: u.battery_reserve_01 * u.battery_propulsion_j for u in scenario.uavs}
+        wind = scenario.wind.steady_ned_m_s
+        self._drain = {
+            u.id: DrainEstimator(propulsion_j_per_m=scenario.planner.propulsion_j_per_m,
+                                 cruise_air_m_s=u.start_airspeed_m_s,
+                                 wind_ned_m_s=(wind[0], wind[1], wind[2]))
+            for u in scenario.uavs
+        }
         self.nodes: dict[str, NodeState] = {
             n.id: NodeState(node_id=n.id, t_s=0.0, pos_ned_m=n.pos_ned_at(0.0), vel_ned_m_s=n.vel_ned_at(0.0))
             for n in scenario.nodes
@@ -109,6 +122,7 @@ class FleetView:
     def observe_uav(self, state: UavState, *, mode: str, mission_seq: int, mission_state: int) -> None:
         u = self.uavs[state.uav_id]
         u.state, u.mode, u.mission_seq, u.mission_state = state, mode, mission_seq, mission_state
+        self._drain[state.uav_id].observe(state.t_s, state.battery_propulsion_j, state.vel_ned_m_s)
         pos = np.asarray(state.pos_ned_m)
         for node_id, _node in self.nodes.items():
             if node_id in self.collected_by:
@@ -152,6 +166,18 @@ class FleetView:
     def node_pos_at(self, node_id: str, t_s: float) -> np.ndarray:
         n = self.nodes[node_id]
         return np.asarray(n.pos_ned_m) + np.asarray(n.vel_ned_m_s) * (t_s - n.t_s)
+
+    def drain_ratio(self, uav_id: str) -> float:
+        """How many times faster than the planners' model the UAV drains its propulsion battery."""
+        return self._drain[uav_id].ratio
+
+    def planning_battery_j(self, uav_id: str) -> float:
+        """The UAV's propulsion battery in the planners' model (see the module docstring)."""
+        state = self.uavs[uav_id].state
+        if state is None:
+            raise RuntimeError(f"no position of {uav_id} observed yet")
+        ratio = self.drain_ratio(uav_id)
+        return planning_battery_j(state.battery_propulsion_j, self._reserve_j[uav_id], ratio)
 
     def vehicle_time_s(self) -> float:
         """The vehicles' own time of their latest fix (requires :attr:`ready`).
@@ -198,7 +224,7 @@ class FleetView:
                     t_s=u.state.t_s,
                     pos_ned_m=u.state.pos_ned_m,
                     vel_ned_m_s=u.state.vel_ned_m_s,
-                    battery_propulsion_j=u.state.battery_propulsion_j,
+                    battery_propulsion_j=self.planning_battery_j(uav_id),
                     battery_transceiver_j=u.state.battery_transceiver_j,
                     buffer_used_bits=sum(bits[n] for n in u.collected if message_name(n) not in delivered),
                     held_message_ids=held,
@@ -281,11 +307,12 @@ class FleetView:
                 text = f"{up.uav_id} is {lag_s:.0f} s behind its plan"
                 out.append(PlanEvent(kind=EventKind.BEHIND, text=text, delay_s=lag_s))
             margin_j = thresholds.battery_margin_01 * self._capacity_j[up.uav_id]
-            if u.state.battery_propulsion_j < predicted_j - margin_j:
-                text = (
-                    f"{up.uav_id} battery {u.state.battery_propulsion_j / 1e3:.1f} kJ below the "
-                    f"planned {predicted_j / 1e3:.1f} kJ"
-                )
+            battery_j = self.planning_battery_j(up.uav_id)
+            if battery_j < predicted_j - margin_j:
+                ratio = self.drain_ratio(up.uav_id)
+                drain = f" (drains {ratio:.1f}x the model)" if ratio > 1.0 else ""
+                text = (f"{up.uav_id} battery {battery_j / 1e3:.1f} kJ below the planned "
+                        f"{predicted_j / 1e3:.1f} kJ{drain}")
                 out.append(PlanEvent(kind=EventKind.BATTERY, text=text))
         return out
 

@@ -99,7 +99,9 @@ class PlannerSettings:
     it where it will be then (:func:`fleet_at_start`); ``min_event_gap_s`` keeps events
     from replanning faster than a plan can reach the UAVs; ``improvement_s`` and
     ``reassign_gain_s`` are the gains a plan must bring to replace the current one
-    (:func:`worth_adopting`).
+    (:func:`worth_adopting`); a mission that does not fit the scenario's horizon is planned
+    again on one up to ``max_horizon_factor`` times as long (receding horizon: what is left
+    after a UAV is retired may take longer than the horizon sized for the whole fleet).
     """
 
     method: str
@@ -111,6 +113,7 @@ class PlannerSettings:
     improvement_s: float = 5.0
     reassign_gain_s: float = 20.0
     min_event_gap_s: float = 5.0
+    max_horizon_factor: float = 2.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -295,11 +298,13 @@ class PlannerReactor(Reactor):
         )
 
     def deliberate(self, tick: int, snapshot: Any) -> _Outcome:
-        """Plan; when the planner proves the mission infeasible because of one UAV (its battery)
-        or one node (out of reach), plan again without it: the UAV is retired (sent home), the
-        node abandoned, and the rest of the fleet takes the rest of the mission (thesis 9.1)."""
+        """Plan; when the planner proves the mission infeasible within the horizon, plan again
+        on a longer one (up to ``max_horizon_factor``); because of one UAV (its battery) or one
+        node (out of reach), plan again without it: the UAV is retired (sent home), the node
+        abandoned, and the rest of the fleet takes the rest of the mission (thesis 9.1)."""
         t0 = time.perf_counter()
         problem: PlanningProblem = snapshot.problem
+        max_steps = math.floor(self._settings.max_horizon_factor * problem.params.horizon_steps)
         retired: list[str] = []
         abandoned: list[str] = []
         notes: list[str] = []
@@ -309,6 +314,14 @@ class PlannerReactor(Reactor):
             except InfeasibleMission as exc:
                 uav_ids = [u.uav_id for u in problem.uavs]
                 node_ids = [n.node_id for n in problem.nodes]
+                steps = problem.params.horizon_steps
+                if exc.constraint == "horizon" and steps < max_steps:
+                    longer = min(max_steps, math.ceil(1.25 * steps))
+                    problem = dataclasses.replace(
+                        problem, params=dataclasses.replace(problem.params, horizon_steps=longer)
+                    )
+                    notes.append(f"{exc}: horizon {steps} -> {longer} steps")
+                    continue
                 if exc.node_id in node_ids:
                     abandoned.append(exc.node_id)
                     problem = dataclasses.replace(

@@ -37,3 +37,30 @@ def test_no_plan_found_keeps_the_current_plan_and_is_recorded(monkeypatch: pytes
     assert all(r.error.startswith("NoPlanFound: HiGHS found no plan") for r in failed)
     assert planner.current is first  # the plan in force is untouched
     assert len(recorder.seen) == 1 and plan_of(recorder.seen[0]).plan_id == first.plan_id
+
+
+@pytest.mark.parametrize("factor", [2.0, 1.0])
+def test_a_mission_longer_than_the_horizon_is_planned_on_a_longer_one(factor: float) -> None:
+    """The thesis mission takes about 195 s; on a 125 s horizon no plan holds every node, on
+    one extended up to twice that the reactor plans them all (receding horizon) and says so in
+    the record; held to the scenario's horizon it must retire UAVs and abandon nodes."""
+    base = load_scenario(SCENARIO)
+    scenario = base.model_copy(update={"planner": base.planner.model_copy(update={"horizon_steps": 25})})
+    agent, feeder, planner, recorder = planner_agent(
+        scenario, PlannerSettings(method="fast", replan_period_s=3.0, budget_wall_s=0.5, latency_ticks=1,
+                                  max_horizon_factor=factor)
+    )
+    for u in scenario.uavs:
+        feeder.queue.append(state_at(scenario, u.id, u.start_pos_ned_m, 0.0))
+    for _ in range(3):
+        agent.step()
+    record = planner.records[0]
+    assert record.adopted and "horizon" in record.error
+    if factor > 1.0:
+        assert "horizon 25 -> 32 steps" in record.error
+        assert not record.retired and not record.abandoned
+        plan = plan_of(recorder.seen[0])
+        assert sorted(n for u in plan.uavs for n in u.visits) == ["n1", "n2", "n3", "n4"]
+        assert plan.makespan_s > 25 * scenario.planner.dt_s
+    else:
+        assert record.abandoned
