@@ -198,6 +198,46 @@ class MilpResult:
     num_int: int
 
 
+def velocity_columns(lp: Lp, problem: PlanningProblem) -> tuple[list[int], int]:
+    """One step's air velocity v (per axis, within the polyhedron's box) and speed V columns."""
+    par = problem.params
+    vb = [par.v_max_m_s / problem.speed_inner_factor] * problem.dims
+    if problem.dims == 3:
+        vb[2] = par.max_climb_m_s
+    return [lp.var(-b, b) for b in vb], lp.var(0.0, par.v_max_m_s)
+
+
+def sector_rows(
+    lp: Lp, problem: PlanningProblem, vv: list[int], V: int, allowed: tuple[int, ...]
+) -> dict[int, int]:
+    """The polyhedral speed of one step (5.10-5.12): V above every face, one selected sector
+    ``k`` (a binary per allowed sector) with ``v.xi_k >= alpha V``. Returns the binaries by k."""
+    par = problem.params
+    xi = problem.xi_vel
+    dims = problem.dims
+    m_vel = par.v_max_m_s / problem.speed_inner_factor * math.sqrt(dims) + par.alpha_vel * par.v_max_m_s
+    for k in range(xi.shape[0]):
+        lp.row([V, *vv], [1.0, *(-xi[k]).tolist()], 0.0, INF)  # 5.10
+    bv: dict[int, int] = {}
+    for k in allowed:
+        b = lp.binary()
+        bv[k] = b
+        # 5.11: v.xi_k - alpha V >= -M (1 - b)
+        lp.row([*vv, V, b], [*xi[k].tolist(), -par.alpha_vel, -m_vel], -m_vel, INF)
+    lp.row(list(bv.values()), [1.0] * len(bv), 1.0, 1.0)  # 5.12
+    return bv
+
+
+def acceleration_columns(lp: Lp, problem: PlanningProblem, v_a: list[int], v_b: list[int]) -> list[int]:
+    """The acceleration cost of one step pair (5.18-5.20): ``w_d >= |v_b,d - v_a,d|`` at cost r_d."""
+    r = problem.params.r_acc[: problem.dims]
+    ws = [lp.var(0.0, INF, cost=float(r[d])) for d in range(problem.dims)]
+    for d in range(problem.dims):
+        lp.row([ws[d], v_b[d], v_a[d]], [1.0, -1.0, 1.0], 0.0, INF)
+        lp.row([ws[d], v_b[d], v_a[d]], [1.0, 1.0, -1.0], 0.0, INF)
+    return ws
+
+
 class MilpModel:
     """The thesis MILP for one problem, built once, solvable with a warm start and a time limit."""
 
@@ -227,8 +267,6 @@ class MilpModel:
             lo, hi = lo - 1e4, hi + 1e4
         w = pr.wind
         xi = pr.xi_vel
-        inner = pr.speed_inner_factor
-        v_comp = par.v_max_m_s / inner
         for p, u in enumerate(pr.uavs):
             x0 = pr.project(u.pos_ned_m)
             for i in range(n_steps + 1):
@@ -237,11 +275,7 @@ class MilpModel:
                 else:
                     ix.x[(p, i)] = [lp.var(float(lo[d]), float(hi[d])) for d in range(dims)]
             for i in range(n_steps):
-                vb = [v_comp] * dims
-                if dims == 3:
-                    vb[2] = par.max_climb_m_s
-                ix.v[(p, i)] = [lp.var(-vb[d], vb[d]) for d in range(dims)]
-                ix.V[(p, i)] = lp.var(0.0, par.v_max_m_s)
+                ix.v[(p, i)], ix.V[(p, i)] = velocity_columns(lp, pr)
                 # 5.5 / 6.1: x[i+1] - x[i] - dt v[i] = dt w
                 for d in range(dims):
                     lp.row(
@@ -251,30 +285,12 @@ class MilpModel:
                         dt * float(w[d]),
                     )
             if self.parts.speed:
-                m_vel = v_comp * math.sqrt(dims) + par.alpha_vel * par.v_max_m_s
                 for i in range(n_steps):
-                    vv = ix.v[(p, i)]
-                    V = ix.V[(p, i)]
-                    for k in range(xi.shape[0]):
-                        lp.row([V, *vv], [1.0, *(-xi[k]).tolist()], 0.0, INF)  # 5.10
                     allowed = self._sectors(u.uav_id, i, xi.shape[0])
-                    bv: dict[int, int] = {}
-                    for k in allowed:
-                        b = lp.binary()
-                        bv[k] = b
-                        # 5.11: v.xi_k - alpha V >= -M (1 - b)
-                        lp.row([*vv, V, b], [*xi[k].tolist(), -par.alpha_vel, -m_vel], -m_vel, INF)
-                    ix.bvel[(p, i)] = bv
-                    lp.row(list(bv.values()), [1.0] * len(bv), 1.0, 1.0)  # 5.12
+                    ix.bvel[(p, i)] = sector_rows(lp, pr, ix.v[(p, i)], ix.V[(p, i)], allowed)
             if self.parts.acceleration:
-                r = par.r_acc[:dims]
                 for i in range(n_steps - 1):
-                    ws = [lp.var(0.0, INF, cost=float(r[d])) for d in range(dims)]
-                    ix.wacc[(p, i)] = ws
-                    for d in range(dims):
-                        a, b = ix.v[(p, i + 1)][d], ix.v[(p, i)][d]
-                        lp.row([ws[d], a, b], [1.0, -1.0, 1.0], 0.0, INF)
-                        lp.row([ws[d], a, b], [1.0, 1.0, -1.0], 0.0, INF)
+                    ix.wacc[(p, i)] = acceleration_columns(lp, pr, ix.v[(p, i)], ix.v[(p, i + 1)])
         self._build_tasks()
         if self.parts.speed:
             for p in range(len(pr.uavs)):

@@ -15,6 +15,12 @@ sectors and solves the LP again, a feasible path per leaf, so the best combinati
 plan (checked by the validator: anti-collision is not in the per-UAV model; paths that come
 too close are re-timed jointly with the anti-collision boxes); its objective and the bound
 make a proven gap.
+
+The relaxed LP is weak where a leg has more time than it needs: it flies slowly, straight,
+where a real UAV (never below v_min) must turn to waste the distance. The leaves that set the
+bound are therefore refined, best first: first with leg cuts (per leg the least turning
+within it, :mod:`~ground_station.planning.legs`, a small exact MILP per (from, to, steps)
+shared by every leaf), then as a single-UAV MILP with sectors integer and the same cuts.
 """
 
 from __future__ import annotations
@@ -26,8 +32,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ground_station.planning.legs import LegBounds
 from ground_station.planning.problem import PlanningProblem
-from ground_station.planning.schedule import Schedule, deliveries_after, objective_terms, schedule_to_plan
+from ground_station.planning.schedule import (
+    BASE,
+    Schedule,
+    deliveries_after,
+    objective_terms,
+    schedule_to_plan,
+)
 from ground_station.planning.timing import TimedUav, UavTimingModel, time_jointly
 from ground_station.planning.validate import validate_plan
 
@@ -98,6 +111,9 @@ def leaf_count(problem: PlanningProblem, cap: int) -> int:
     return total
 
 
+RELAXED, LEG_CUTS, EXACT = 0, 1, 2  # how far a leaf's bound has been refined
+
+
 @dataclass
 class _Leaf:
     """One (order, visit steps, home step) of one UAV: its model, bound and state of proof."""
@@ -106,8 +122,67 @@ class _Leaf:
     steps: tuple[int, ...]
     finish: int
     bound: float
-    refined: bool = False  # solved as a MILP
+    stage: int = RELAXED  # LEG_CUTS: the LP with the leg cuts; EXACT: solved as a MILP
     proven: bool = False  # and its optimum proven (its bound is exact)
+    leg_costs: list[float] | None = None
+
+
+def leg_costs(
+    problem: PlanningProblem,
+    legs: LegBounds,
+    model: UavTimingModel,
+    steps: tuple[int, ...],
+    finish: int,
+    until: float | None = None,
+) -> list[float]:
+    """The least within-leg acceleration of each leg (start, the model's nodes, home) of a
+    leaf; legs not yet solved get the time left until ``until`` (a perf_counter value) at most."""
+    uid = model.uav_id
+    half = problem.params.d_wp_m
+    stops: list[tuple[str, tuple[np.ndarray, float]]] = [
+        (f"start:{uid}", (problem.project(problem.uav(uid).pos_ned_m), 0.0))
+    ]
+    stops += [(n, (problem.project(problem.node(n).pos_ned_m), half)) for n in model.nodes]
+    stops.append((BASE, (problem.project(problem.base_pos_ned_m), half)))
+    ranges = model.leg_ranges(steps, finish)
+    holds = model.holds_after(finish)
+    return [
+        legs.bound(
+            *stops[k],
+            *stops[k + 1],
+            n,
+            holds_after=holds and k == len(ranges) - 1,
+            time_limit_s=None if until is None else until - time.perf_counter(),
+        )
+        for k, (_first, n) in enumerate(ranges)
+    ]
+
+
+def _refine(
+    problem: PlanningProblem, legs: LegBounds, tables: _Tables, leaf: _Leaf, until: float, leaf_time_s: float
+) -> None:
+    """Raise one leaf's bound one stage: the leg cuts first, then the exact MILP (with them)."""
+    if leaf.stage == RELAXED:
+        leaf.stage = LEG_CUTS
+        leaf.leg_costs = leg_costs(problem, legs, leaf.model, leaf.steps, leaf.finish, until)
+        got = (
+            None
+            if any(math.isinf(c) for c in leaf.leg_costs)
+            else leaf.model.bound_with_legs(leaf.steps, leaf.finish, leaf.leg_costs)
+        )
+        leaf.bound = math.inf if got is None else max(leaf.bound, got)
+        return
+    leaf.stage = EXACT  # solved once: proven, or its bound raised as far as its time allowed
+    exact = leaf.model.solve_exact(
+        leaf.steps, leaf.finish, min(leaf_time_s, until - time.perf_counter()), leaf.leg_costs
+    )
+    if exact is None:
+        leaf.bound = math.inf
+        return
+    bound, timed, leaf.proven = exact
+    leaf.bound = max(leaf.bound, bound)
+    if timed is not None:
+        tables.add_path((leaf.model.uav_id, frozenset(leaf.model.nodes)), timed)
 
 
 Key = tuple[str, frozenset[str]]  # (UAV, node set)
@@ -215,12 +290,14 @@ def decomposition_bound(
     deadline: float | None = None,
     refine_until: float | None = None,
     leaf_time_s: float = 10.0,
+    leg_time_s: float = 5.0,
 ) -> DecompositionBound:
     """The lower bound and best plan of the enumeration above (static nodes only).
 
     ``deadline`` (a ``time.perf_counter()`` value) stops the enumeration early: the result is
     then no bound, so :class:`TimeoutError` is raised. With ``refine_until`` the bound is then
-    raised, best first, until that time: the leaf that gives the least combination is solved
+    raised, best first, until that time: a leaf of the least combination gets its leg cuts
+    (each leg's MILP at most ``leg_time_s``, its dual bound), or, once it has them, is solved
     as a MILP (sectors integer, at most ``leaf_time_s``) and its bound replaced by HiGHS'
     dual bound; its path joins the candidates. It stops early when every leaf of the least
     combination has been solved so; if all of them were proven optimal the bound is the
@@ -265,22 +342,17 @@ def decomposition_bound(
                         if got[1] is not None:
                             tables.add_path(key, got[1])
     lower, arg = _lower_bound(problem, tables)
+    legs = LegBounds(problem, time_limit_s=leg_time_s)
+    exact_solves = dict.fromkeys((u.uav_id for u in problem.uavs), 0)
     while refine_until is not None and time.perf_counter() < refine_until:
-        todo = [lf for lf in arg if not lf.refined]
+        todo = [lf for lf in arg if lf.stage < EXACT]
         if not todo:
             break  # the least combination is proven leaf by leaf
-        leaf = min(todo, key=lambda lf: lf.bound)
-        exact = leaf.model.solve_exact(
-            leaf.steps, leaf.finish, min(leaf_time_s, refine_until - time.perf_counter())
-        )
-        leaf.refined = True  # solved once: proven, or its bound raised as far as its time allowed
-        if exact is None:
-            leaf.bound = math.inf
-        else:
-            bound, timed, leaf.proven = exact
-            leaf.bound = max(leaf.bound, bound)
-            if timed is not None:
-                tables.add_path((leaf.model.uav_id, frozenset(leaf.model.nodes)), timed)
+        # leg cuts first (cheap); then MILPs taking the UAVs in turn (each UAV's exact path
+        # also improves the plan), least bound first
+        leaf = min(todo, key=lambda lf: (lf.stage, exact_solves[lf.model.uav_id], lf.bound))
+        exact_solves[leaf.model.uav_id] += leaf.stage == LEG_CUTS
+        _refine(problem, legs, tables, leaf, refine_until, leaf_time_s)
         lower, arg = _lower_bound(problem, tables)
     best_obj, best_sched = _best_plan(problem, tables)
     return DecompositionBound(

@@ -173,6 +173,54 @@ class UavTimingModel:
                 best = TimedUav(acceleration=acc, finish_step=finish, schedule=u, steps=steps)
         return bound, best
 
+    def leg_ranges(self, steps: tuple[int, ...], finish: int) -> list[tuple[int, int]]:
+        """Per leg (start -> first node -> ... -> home) its first step and its number of steps."""
+        stops = [0, *steps, finish]
+        return [(a, b - a) for a, b in itertools.pairwise(stops)]
+
+    def holds_after(self, finish: int) -> bool:
+        """Whether a UAV home at ``finish`` pays the deceleration to holding station (the
+        horizon goes on after it), as the home leg of :class:`~ground_station.planning.legs.LegBounds`."""
+        return (0, finish - 1) in self.model.ix.wacc
+
+    def _leg_rows(
+        self, steps: tuple[int, ...], finish: int, leg_costs: list[float]
+    ) -> list[tuple[list[int], list[float], float]]:
+        """Per leg: the acceleration between its own velocities is at least its leg cost."""
+        wacc = self.model.ix.wacc
+        r = [float(c) for c in self.problem.params.r_acc[: self.problem.dims]]
+        rows = []
+        for (first, n), cost in zip(self.leg_ranges(steps, finish), leg_costs, strict=True):
+            last = first + n - 1  # the leg's last velocity
+            pairs = list(range(first, last))  # (v_i, v_i+1) inside the leg
+            if last == finish - 1 and self.holds_after(finish):
+                pairs.append(last)  # and the deceleration to holding station at home
+            cols = [c for i in pairs for c in wacc[(0, i)]]
+            if cols and cost > 0.0:
+                rows.append((cols, r * len(pairs), cost))
+        return rows
+
+    def bound_with_legs(self, steps: tuple[int, ...], finish: int, leg_costs: list[float]) -> float | None:
+        """The relaxed LP bound of :meth:`evaluate_bound` with each leg's within-leg
+        acceleration at least its leg cost (:class:`~ground_station.planning.legs.LegBounds`)
+        — valid cuts, as no plan turns less within a leg. None: no such path."""
+        if self.evaluate_bound(steps, finish) is None:
+            return None
+        lb, ub = self._fixed_bounds(steps, finish)
+        ub[self._sector_cols] = 1.0
+        rows = self._leg_rows(steps, finish, leg_costs)
+        first_row = self.h.getNumRow()
+        _add_rows(self.h, rows)
+        try:
+            got = self._run(lb, ub)
+        finally:
+            n_added = self.h.getNumRow() - first_row
+            if n_added:
+                self.h.deleteRows(n_added, np.arange(first_row, first_row + n_added, dtype=np.int32))
+        if got is None:
+            return None
+        return got[1] - self.problem.params.gamma_finish * finish
+
     def _fixed_bounds(self, steps: tuple[int, ...], finish: int) -> tuple[np.ndarray, np.ndarray]:
         """Column bounds with every binary fixed: these visit steps, home from ``finish``, no sector."""
         ix = self.model.ix
@@ -189,12 +237,17 @@ class UavTimingModel:
         return lb, ub
 
     def solve_exact(
-        self, steps: tuple[int, ...], finish: int, time_limit_s: float
+        self,
+        steps: tuple[int, ...],
+        finish: int,
+        time_limit_s: float,
+        leg_costs: list[float] | None = None,
     ) -> tuple[float, TimedUav | None, bool] | None:
         """The single-UAV MILP with these visit steps and first home step, sectors integer.
 
         Returns a lower bound on the acceleration of every such path (HiGHS' dual bound), the
         best path found, and whether it is proven optimal; None when HiGHS proves there is none.
+        ``leg_costs`` adds the leg cuts of :meth:`bound_with_legs` (a stronger root bound).
         """
         if self.evaluate_bound(steps, finish) is None:
             return None
@@ -209,6 +262,8 @@ class UavTimingModel:
         h.setOptionValue("time_limit", max(0.01, time_limit_s))
         h.setOptionValue("mip_rel_gap", 1e-6)
         h.passModel(lp)
+        if leg_costs is not None:
+            _add_rows(h, self._leg_rows(steps, finish, leg_costs))
         h.run()
         status = h.getModelStatus()
         if status == highspy.HighsModelStatus.kInfeasible:
@@ -236,6 +291,12 @@ class UavTimingModel:
         if self.h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             return None
         return np.asarray(self.h.getSolution().col_value), float(self.h.getInfo().objective_function_value)
+
+
+def _add_rows(h: highspy.Highs, rows: list[tuple[list[int], list[float], float]]) -> None:
+    """Add rows ``sum(coefs * cols) >= lo`` to a HiGHS model."""
+    for cols, coefs, lo in rows:
+        h.addRow(lo, highspy.kHighsInf, len(cols), np.asarray(cols, dtype=np.int32), np.asarray(coefs))
 
 
 def _local_search(model: UavTimingModel, steps: tuple[int, ...], finish: int, budget: int) -> TimedUav | None:

@@ -1,0 +1,94 @@
+"""Leg bounds (least turning within a leg) and the leg cuts of the decomposition bound: every
+leaf's bound with the cuts stays below the brute-force optimum of that leaf, and the cuts do
+raise some leaf's bound (a leg with more time than it needs must turn)."""
+
+from __future__ import annotations
+
+import itertools
+
+import highspy
+import numpy as np
+import pytest
+
+from ground_station.planning import MilpModel, PlanningProblem
+from ground_station.planning.legs import LegBounds
+from ground_station.planning.optimality import leg_costs
+from ground_station.planning.timing import UavTimingModel
+from tests.unit._planner_cases import tiny_case
+
+
+def _brute_force_by_leaf(problem: PlanningProblem) -> dict[tuple[int, int], float]:
+    """Per (visit step, home step) the least acceleration over every sector sequence: each
+    binary vector of the thesis MILP enumerated, the remaining LP solved (no branch and bound)."""
+    model = MilpModel(problem)
+    ix = model.ix
+    lp = model.lp.highs_lp()
+    lp.integrality_ = [highspy.HighsVarType.kContinuous] * lp.num_col_
+    h = highspy.Highs()
+    h.silent()
+    h.setOptionValue("threads", 1)
+    h.passModel(lp)
+    lb0 = np.asarray(model.lp.lb)
+    ub0 = np.asarray(model.lp.ub)
+    ints = np.flatnonzero(np.asarray(model.lp.integer))
+    n_steps = problem.params.horizon_steps
+    best: dict[tuple[int, int], float] = {}
+    for sectors in itertools.product(range(problem.xi_vel.shape[0]), repeat=n_steps):
+        for visit in range(1, n_steps + 1):
+            for home in range(visit, n_steps + 1):
+                lb, ub = lb0.copy(), ub0.copy()
+                lb[ints] = ub[ints] = 0.0
+                for i, k in enumerate(sectors):
+                    lb[ix.bvel[(0, i)][k]] = ub[ix.bvel[(0, i)][k]] = 1.0
+                lb[ix.bwp[(0, visit, 0)]] = ub[ix.bwp[(0, visit, 0)]] = 1.0
+                for i in range(home, n_steps + 1):
+                    lb[ix.bwp[(0, i, 1)]] = ub[ix.bwp[(0, i, 1)]] = 1.0
+                h.changeColsBounds(len(lb), np.arange(len(lb), dtype=np.int32), lb, ub)
+                h.run()
+                if h.getModelStatus() == highspy.HighsModelStatus.kOptimal:
+                    acc = h.getInfo().objective_function_value - problem.params.gamma_finish * home
+                    best[(visit, home)] = min(best.get((visit, home), np.inf), acc)
+    return best
+
+
+def test_leg_cuts_stay_below_brute_force_for_every_leaf_and_raise_some() -> None:
+    # a node 200 m north: flown in one step (190 m) it is a straight leg; given more steps
+    # the UAV cannot slow below 18 m/s and must turn to waste the distance
+    problem = tiny_case(200.0)
+    exact = _brute_force_by_leaf(problem)
+    legs = LegBounds(problem)
+    n_steps = problem.params.horizon_steps
+    raised = 0
+    for (visit, home), acc in exact.items():
+        model = UavTimingModel(problem, "u1", ("n1",), (visit,), home, slack_steps=0, later_steps=n_steps)
+        relaxed = model.evaluate_bound((visit,), home)
+        assert relaxed is not None, f"visit {visit}, home {home}: flyable, yet the LP found no path"
+        costs = leg_costs(problem, legs, model, (visit,), home)
+        with_legs = model.bound_with_legs((visit,), home, costs)
+        assert with_legs is not None
+        assert with_legs <= acc + 1e-6, f"visit {visit}, home {home}: leg cuts {with_legs} > optimum {acc}"
+        assert with_legs >= relaxed[0] - 1e-6
+        raised += with_legs > relaxed[0] + 1e-3
+    assert raised > 0, "no leaf's bound was raised by the leg cuts: the test checks nothing"
+    # a leaf that cannot be flown has no brute-force path; its legs say so
+    for visit, home in itertools.product(range(1, n_steps + 1), repeat=2):
+        if home >= visit and (visit, home) not in exact:
+            model = UavTimingModel(problem, "u1", ("n1",), (visit,), home, slack_steps=0, later_steps=n_steps)
+            costs = leg_costs(problem, legs, model, (visit,), home)
+            assert (
+                model.evaluate_bound((visit,), home) is None
+                or any(np.isinf(costs))
+                or (model.bound_with_legs((visit,), home, costs) is None)
+            )
+
+
+def test_leg_bound_is_zero_when_straight_and_infinite_when_out_of_reach() -> None:
+    problem = tiny_case(200.0)
+    legs = LegBounds(problem)
+    a = (np.array([0.0, 0.0]), 0.0)
+    near = (np.array([380.0, 0.0]), 10.0)  # two steps at 19 m/s, straight north
+    far = (np.array([1000.0, 0.0]), 10.0)
+    assert legs.bound("a", a, "near", near, 2, holds_after=False) == pytest.approx(0.0, abs=1e-6)
+    assert legs.bound("a", a, "far", far, 2, holds_after=False) == float("inf")
+    # holding station after the leg: the deceleration from >= 18 m/s to 0 along one axis, r = 2
+    assert legs.bound("a", a, "near", near, 2, holds_after=True) >= 2.0 * 18.0 * 0.98 - 1e-6
