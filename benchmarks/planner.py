@@ -17,6 +17,7 @@ machine is shared).
     python benchmarks/planner.py --quick          # < 3 min
     python benchmarks/planner.py                  # full: 10 min MILP baselines
     python benchmarks/planner.py --cases thesis_dataflow_2d --mono-s 600 --comb-s 120
+    python benchmarks/planner.py --cases thesis_2d --keep-mono --bound-s 270   # < 5 min
 """
 
 from __future__ import annotations
@@ -114,15 +115,28 @@ class Trace:
         return on
 
 
-def run(method: str, case: Case, time_limit_s: float) -> tuple[Trace, Plan | None, str, float | None]:
-    """One planner run: its improvements, final plan (None: none), note and proven lower bound."""
+@dataclass
+class Run:
+    """One planner run: its improvements, final plan (None: none), note, proven lower bound and,
+    for the MILP, the objective HiGHS reports for its final plan (the plan's own objective is
+    recomputed from its path by :func:`objective_terms`; the two must agree)."""
+
+    trace: Trace
+    plan: Plan | None
+    note: str
+    lower_bound: float | None
+    solver_objective: float | None = None
+
+
+def run(method: str, case: Case, time_limit_s: float) -> Run:
+    """One planner run on one case."""
     trace = Trace(t0=time.perf_counter(), events=[])
     try:
         if method == "decomposition":
             until = time.perf_counter() + time_limit_s
             got = decomposition_bound(case.problem, deadline=until, refine_until=until)
             if got.schedule is None:
-                return trace, None, "no valid combination met", got.lower_bound
+                return Run(trace, None, "no valid combination met", got.lower_bound)
             plan = schedule_to_plan(
                 case.problem,
                 got.schedule,
@@ -131,7 +145,8 @@ def run(method: str, case: Case, time_limit_s: float) -> tuple[Trace, Plan | Non
                 solve_time_s=got.solve_time_s,
             )
             trace.events.append((time.perf_counter() - trace.t0, plan))
-            return trace, plan, f"{got.leaves} leaf LPs", got.lower_bound
+            return Run(trace, plan, f"{got.leaves} leaf LPs", got.lower_bound)
+        solver_objective = None
         if method == "fast":
             plan = FastPlanner().plan(case.problem, time_limit_s=0.1, on_improvement=trace.hook())
         elif method.startswith("combined"):
@@ -139,16 +154,22 @@ def run(method: str, case: Case, time_limit_s: float) -> tuple[Trace, Plan | Non
                 case.problem, time_limit_s=time_limit_s, on_improvement=trace.hook()
             )
         else:
-            plan = MilpPlanner().plan(case.problem, time_limit_s=time_limit_s, on_improvement=trace.hook())
+            milp = MilpPlanner()
+            plan = milp.plan(case.problem, time_limit_s=time_limit_s, on_improvement=trace.hook())
+            assert milp.last_result is not None
+            solver_objective = milp.last_result.objective
+            trace.events.append((time.perf_counter() - trace.t0, plan))
+            # HiGHS' own dual bound (the plan's gap is relative to HiGHS' objective)
+            return Run(trace, plan, "", milp.last_result.bound, solver_objective)
         trace.events.append((time.perf_counter() - trace.t0, plan))
         bound = (
             plan.objective_total * (1.0 - plan.gap)
             if plan.gap is not None and math.isfinite(plan.gap)
             else None
         )
-        return trace, plan, "", bound
+        return Run(trace, plan, "", bound)
     except (InfeasibleMission, NoPlanFound, BoundNotApplicable, TimeoutError) as exc:
-        return trace, None, str(exc) or type(exc).__name__, None
+        return Run(trace, None, str(exc) or type(exc).__name__, None)
 
 
 def fast_times_ms(case: Case, reps: int) -> list[float]:
@@ -163,14 +184,9 @@ def fast_times_ms(case: Case, reps: int) -> list[float]:
 
 
 def row(
-    case: Case,
-    method: str,
-    trace: Trace,
-    plan: Plan | None,
-    note: str,
-    reference: float | None,
-    lower_bound: float | None,
+    case: Case, method: str, got: Run, reference: float | None, lower_bound: float | None
 ) -> dict[str, Any]:
+    trace, plan, note = got.trace, got.plan, got.note
     best_t = None
     best_obj = None
     within = None
@@ -203,6 +219,8 @@ def row(
         "time_to_proven_1pct_s": round(proven_within, 4) if proven_within is not None else None,
         "makespan_s": plan.makespan_s if plan is not None else None,
         "objective": round(plan.objective_total, 3) if plan is not None else None,
+        "best_objective_seen": round(best_obj, 3) if best_obj is not None else None,
+        "solver_objective": round(got.solver_objective, 3) if got.solver_objective is not None else None,
         "gap": round(plan.gap, 4) if plan is not None and plan.gap is not None else None,
         "violations": violations,
         "reference_objective": round(reference, 3) if reference is not None else None,
@@ -219,23 +237,54 @@ def main() -> None:
     ap.add_argument("--cases", nargs="*", help="only these case names, run in this order")
     ap.add_argument("--mono-s", type=float, help="monolithic MILP time limit")
     ap.add_argument("--comb-s", type=float, help="combined planner time limit")
+    ap.add_argument("--bound-s", type=float, help="decomposition bound time limit (cases that have one)")
+    ap.add_argument(
+        "--keep-mono",
+        action="store_true",
+        help="reuse the stored monolithic MILP row of each case (same mode) instead of running it again; "
+        "its objective and dual bound still count for the reference and the lower bound",
+    )
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args()
     mode = "quick" if args.quick else "full"
     selected = {c.name: c for c in cases(args.quick, args.mono_s, args.comb_s)}
+    if args.bound_s is not None:
+        selected = {
+            k: dataclasses.replace(c, bound_s=args.bound_s) if c.bound_s > 0 else c
+            for k, c in selected.items()
+        }
     for name in args.cases or []:
         if name not in selected:
             ap.error(f"--cases: unknown case {name!r} (known: {', '.join(selected)})")
     for name in args.cases or list(selected):  # in the order given: the most wanted first
-        rows = bench_case(selected[name], args.quick)
+        kept = stored_row(args.out, mode, name, "milp_monolithic") if args.keep_mono else None
+        rows = bench_case(selected[name], args.quick, kept)
         save(args.out, mode, name, rows)
 
 
-def bench_case(case: Case, quick: bool) -> list[dict[str, Any]]:
-    """Every planner on one case, in one run: the rows (also printed)."""
+def stored_row(path: Path, mode: str, case_name: str, method: str) -> dict[str, Any] | None:
+    """The stored row of one method of a case, if any."""
+    if not path.exists():
+        return None
+    for r in json.loads(path.read_text()):
+        if r.get("mode", "full") == mode and r["case"] == case_name and r["method"] == method:
+            return dict(r)
+    return None
+
+
+def _stored_bound(r: dict[str, Any]) -> float | None:
+    """A stored MILP row's own dual bound: HiGHS' objective (older rows: the plan's) x (1 - gap)."""
+    obj = r.get("solver_objective") or r.get("objective")
+    gap = r.get("gap")
+    return None if obj is None or gap is None else float(obj) * (1.0 - float(gap))
+
+
+def bench_case(case: Case, quick: bool, kept_mono: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+    """Every planner on one case, in one run: the rows (also printed). ``kept_mono``: the
+    stored monolithic MILP row, reused instead of a new run."""
     rows: list[dict[str, Any]] = []
-    runs: dict[str, tuple[Trace, Plan | None, str, float | None]] = {}
-    if case.mono_s > 0:
+    runs: dict[str, Run] = {}
+    if case.mono_s > 0 and kept_mono is None:
         runs["milp_monolithic"] = run("milp", case, case.mono_s)
     runs["fast"] = run("fast", case, 0.1)
     runs["combined"] = run("combined", case, case.comb_s)
@@ -243,19 +292,38 @@ def bench_case(case: Case, quick: bool) -> list[dict[str, Any]]:
         runs[f"combined_{case.long_comb_s:.0f}s"] = run("combined", case, case.long_comb_s)
     if case.bound_s > 0:
         runs["decomposition"] = run("decomposition", case, case.bound_s)
-    objectives = [p.objective_total for _, p, _, _ in runs.values() if p is not None]
+    objectives = [r.plan.objective_total for r in runs.values() if r.plan is not None]
+    bounds = [
+        r.lower_bound for r in runs.values() if r.lower_bound is not None and math.isfinite(r.lower_bound)
+    ]
+    if kept_mono is not None:
+        if kept_mono.get("objective") is not None:
+            objectives.append(float(kept_mono["objective"]))
+        kept_bound = _stored_bound(kept_mono)
+        if kept_bound is not None:
+            bounds.append(kept_bound)
     reference = min(objectives) if objectives else None
-    bounds = [b for _, _, _, b in runs.values() if b is not None and math.isfinite(b)]
     lower_bound = max(bounds) if bounds else None
-    fast_ms = fast_times_ms(case, 11 if quick else 31) if runs["fast"][1] is not None else []
-    for method, (trace, plan, note, _) in runs.items():
+    if kept_mono is not None:
+        kept_mono.update(
+            reference_objective=round(reference, 3) if reference is not None else None,
+            lower_bound=round(lower_bound, 3) if lower_bound is not None else None,
+            reference_proven_optimal=reference is not None
+            and lower_bound is not None
+            and reference <= lower_bound * (1 + 1e-4) + 1e-9,
+            note=(kept_mono.get("note") or "") + " [stored row of an earlier run, not rerun]",
+        )
+        rows.append(kept_mono)
+    fast_ms = fast_times_ms(case, 11 if quick else 31) if runs["fast"].plan is not None else []
+    for method, got in runs.items():
+        plan = got.plan
         if method == "milp_monolithic" and plan is not None and plan.gap is not None and plan.gap <= 1e-4:
-            note = note or "proven optimal"
+            got.note = got.note or "proven optimal"
         timed = method == "fast" and bool(fast_ms)
         rows.append(
             {
                 "mode": "quick" if quick else "full",
-                **row(case, method, trace, plan, note, reference, lower_bound),
+                **row(case, method, got, reference, lower_bound),
                 "median_ms": round(statistics.median(fast_ms), 2) if timed else None,
                 "p99_ms": round(float(np.percentile(fast_ms, 99)), 2) if timed else None,
             }
@@ -265,7 +333,8 @@ def bench_case(case: Case, quick: bool) -> list[dict[str, Any]]:
             f"{r['case']:<20} {r['method']:<16} first {r['time_to_first_s']!s:>8} "
             f"best {r['time_to_best_s']!s:>8} 1% {r['time_to_within_1pct_s']!s:>8} "
             f"proven1% {r['time_to_proven_1pct_s']!s:>8} makespan {r['makespan_s']!s:>6} "
-            f"obj {r['objective']!s:>9} gap {r['gap']!s:>7} lb {r['lower_bound']!s:>9} "
+            f"obj {r['objective']!s:>9} solver {r['solver_objective']!s:>9} gap {r['gap']!s:>7} "
+            f"lb {r['lower_bound']!s:>9} "
             f"viol {r['violations']!s:>3} median_ms {r['median_ms']!s:>6} "
             f"p99_ms {r['p99_ms']!s:>6} load {r['load_avg_1m']} {r['note']}",
             flush=True,

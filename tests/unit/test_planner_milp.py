@@ -22,7 +22,7 @@ from ground_station.planning import (
 )
 from ground_station.planning.feasibility import objective_lower_bound
 from ground_station.planning.optimality import BoundNotApplicable, decomposition_bound
-from ground_station.planning.schedule import BASE, schedule_to_plan
+from ground_station.planning.schedule import BASE, objective_terms, schedule_to_plan
 from tests.unit._planner_cases import tiny_case, tiny_two_uav_case
 
 
@@ -111,6 +111,27 @@ def test_data_flow_tiny_case_delivers_everything_and_validates() -> None:
     assert validate_plan(plan, problem) == []
     delivered = sum(c.bits for c in plan.custody if c.to_id == BASE)
     assert delivered == pytest.approx(problem.node("n1").data_bits, rel=1e-6)
+
+
+def test_milp_objective_matches_the_objective_recomputed_from_its_plan() -> None:
+    """HiGHS' objective of each incumbent is at least the objective recomputed from its path
+    (finish step and |dv| per axis, :func:`objective_terms`) — a heuristic incumbent's w_acc
+    and eta may be slack — and equal to it at the proven optimum, with data flow on."""
+    problem = tiny_case(300.0, horizon_steps=6, data_flow=True, c_sensor_bps=1.0e6)
+    seen: list[tuple[float, float]] = []
+    model = MilpModel(problem, parts=MilpParts(connectivity_iff=False))
+    res = model.solve(
+        time_limit_s=30.0,
+        mip_rel_gap=0.0,
+        on_incumbent=lambda s, obj, bound: seen.append((obj, sum(objective_terms(problem, s).values()))),
+    )
+    assert seen, "HiGHS reported no incumbent"
+    for solver, recomputed in seen:
+        assert recomputed <= solver + 1e-6, f"recomputed {recomputed} above HiGHS' {solver}"
+    assert res.schedule is not None and res.objective is not None
+    assert res.gap is not None and res.gap <= 1e-6
+    recomputed = sum(objective_terms(problem, res.schedule).values())
+    assert recomputed == pytest.approx(res.objective, abs=1e-5)
 
 
 def test_too_short_horizon_is_infeasible_for_the_milp() -> None:
