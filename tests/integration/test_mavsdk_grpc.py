@@ -12,7 +12,7 @@ from mavsdk_grpc.mission_raw import MissionItem
 from mavsdk_grpc.system import System
 
 from tests.conftest import ProcessGroup
-from tests.integration.vehicle_harness import port_of, running_vehicles, waypoint_grid
+from tests.integration.vehicle_harness import mission_raw_fields, port_of, running_vehicles, waypoint_grid
 
 MAVSDK_SERVER = Path(mavsdk_grpc.__file__).parent / "bin" / "mavsdk_server"
 
@@ -38,23 +38,6 @@ def _items(n: int) -> list[MissionItem]:
     ]
 
 
-def _fields(item: MissionItem) -> tuple[object, ...]:
-    return (
-        item.seq,
-        item.frame,
-        item.command,
-        item.autocontinue,
-        item.param1,
-        item.param2,
-        item.param3,
-        item.param4,
-        item.x,
-        item.y,
-        item.z,
-        item.mission_type,
-    )
-
-
 async def _session(
     grpc_port: int,
 ) -> tuple[list[tuple[object, ...]], list[tuple[object, ...]], list[int], float, int]:
@@ -75,7 +58,8 @@ async def _session(
         currents.append(progress.current)
         if progress.current == progress.total == 20:
             break
-    return [_fields(i) for i in items], [_fields(i) for i in downloaded], currents, radius, capacity
+    uploaded = [mission_raw_fields(i) for i in items]
+    return uploaded, [mission_raw_fields(i) for i in downloaded], currents, radius, capacity
 
 
 def test_mavsdk_server_mission_round_trip_flight_and_params(

@@ -17,6 +17,7 @@ from tests.integration.vehicle_harness import (
     Gcs,
     LossyRelay,
     item_fields,
+    mission_raw_fields,
     port_of,
     running_vehicles,
     waypoint_grid,
@@ -42,23 +43,6 @@ def _mavsdk_items(n: int) -> list[MissionItem]:
         )
         for m in waypoint_grid(n)
     ]
-
-
-def _fields(item: Any) -> tuple[Any, ...]:
-    return (
-        item.seq,
-        item.frame,
-        item.command,
-        item.autocontinue,
-        item.param1,
-        item.param2,
-        item.param3,
-        item.param4,
-        item.x,
-        item.y,
-        item.z,
-        item.mission_type,
-    )
 
 
 @contextmanager
@@ -88,7 +72,8 @@ def test_mission_raw_upload_download_start_and_every_item_reached() -> None:
         mission = MissionRaw(system)
         items = _mavsdk_items(20)
         mission.upload_mission(items)
-        assert [_fields(i) for i in mission.download_mission()] == [_fields(i) for i in items]
+        downloaded = mission.download_mission()
+        assert [mission_raw_fields(i) for i in downloaded] == [mission_raw_fields(i) for i in items]
         progress: list[tuple[int, int]] = []
         done = threading.Event()
 
