@@ -242,25 +242,6 @@ def waypoint_grid(
     return items
 
 
-def mission_raw_fields(item: Any) -> tuple[Any, ...]:
-    """What a MAVSDK MissionRaw download must give back of an upload, for the ``MissionItem`` of
-    either MAVSDK binding (``current`` is the vehicle's to set)."""
-    return (
-        item.seq,
-        item.frame,
-        item.command,
-        item.autocontinue,
-        item.param1,
-        item.param2,
-        item.param3,
-        item.param4,
-        item.x,
-        item.y,
-        item.z,
-        item.mission_type,
-    )
-
-
 def item_fields(item: Any) -> tuple[Any, ...]:
     """What a download must give back of an upload (``current`` is the vehicle's to set)."""
     p4 = item.param4
@@ -277,6 +258,12 @@ def item_fields(item: Any) -> tuple[Any, ...]:
         item.y,
         item.z,
     )
+
+
+def mission_raw_fields(item: Any) -> tuple[Any, ...]:
+    """:func:`item_fields` and the mission type, for the MissionRaw ``MissionItem`` of either
+    MAVSDK binding."""
+    return (*item_fields(item), item.mission_type)
 
 
 class LossyRelay:
