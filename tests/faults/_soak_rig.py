@@ -14,6 +14,12 @@ Every ``sample_period_s`` wall seconds each process's resident memory (RSS), ope
 descriptors, sockets and threads are read with psutil. :func:`growth` compares the samples
 after ``warmup_s`` of mission time with the first sample at or after it: a leak grows with the
 number of replans, uploads and radio frames, so it shows as growth over the run.
+
+:func:`rss_bound_mb` is the growth a process may show: :data:`RSS_SLACK_MB` for allocator pools
+and arenas filling (normal runs here grow by less than 0.2 MB), plus, for the station, the one
+record it keeps by design for the whole run, its flown-track history (one point per position
+report, for the plots: :data:`TRACK_POINT_BYTES` each). A leak hides at first in the memory the
+allocator already holds (about 3-4 MB in the station here), then shows one for one.
 """
 
 from __future__ import annotations
@@ -42,6 +48,10 @@ SIM_STEP_S = 0.02
 READY_TIMEOUT_S = 60.0
 BATTERY_J = 1.0e12  # no flight ends for want of energy
 PORT_STRIDE = 10  # ampe-sim: vehicle k listens on --gcs-port + 10 k and --companion-port + 10 k
+
+
+RSS_SLACK_MB = 2.0
+TRACK_POINT_BYTES = 320  # one TrackPoint: 296 B measured with tracemalloc, and its list slot
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -130,8 +140,10 @@ def _sample(name: str, proc: psutil.Process, wall0: float, mission_s: float) -> 
 
 
 def run_soak(scenario: Path, work: Path, *, until_s: float, planner_method: str = "fast",
-             sample_period_s: float = 1.0, timeout_s: float = 3600.0) -> SoakResult:
-    """Run the soak (module docstring) in directory ``work``; every process is stopped on return."""
+             sample_period_s: float = 1.0, timeout_s: float = 3600.0,
+             inject_leak: bool = False) -> SoakResult:
+    """Run the soak (module docstring) in directory ``work``; every process is stopped on return.
+    ``inject_leak``: the station keeps every telemetry message (see :mod:`tests.faults._soak_station`)."""
     work.mkdir(parents=True, exist_ok=True)
     soak_path = soak_scenario(scenario, work / "soak.toml", until_s=until_s, planner_method=planner_method)
     uav_ids = [u.id for u in load_scenario(soak_path).uavs]
@@ -156,7 +168,7 @@ def run_soak(scenario: Path, work: Path, *, until_s: float, planner_method: str 
         procs["station"] = subprocess.Popen(
             [sys.executable, "-m", "tests.faults._soak_station", str(soak_path), "--zenoh", endpoint,
              "--ledger", str(work / "ledger.jsonl"), "--out", str(station_out),
-             *[a for v in vehicles for a in ("--vehicle", v)]],
+             *[a for v in vehicles for a in ("--vehicle", v)], *(["--inject-leak"] if inject_leak else [])],
             cwd=REPO, stdout=subprocess.DEVNULL, stderr=logs["station"], text=True,
             start_new_session=True)
         _ready_event(procs["sim"], work / "sim.log")
@@ -215,3 +227,14 @@ def growth(samples: tuple[Sample, ...], *, warmup_s: float) -> dict[str, Growth]
             threads_at_warmup=first.threads, threads_max_growth=max(s.threads - first.threads for s in after),
         )
     return out
+
+
+def rss_bound_mb(result: SoakResult, process: str, *, warmup_s: float) -> float:
+    """How much ``process``'s RSS may grow after ``warmup_s`` (see the module docstring). The track
+    points recorded after the warm-up are counted pro rata of mission time: the position reports
+    come at a fixed rate."""
+    if process != "station":
+        return RSS_SLACK_MB
+    points = sum(result.station["track_points"].values())
+    points_after_warmup = points * max(0.0, result.mission_s - warmup_s) / result.mission_s
+    return RSS_SLACK_MB + TRACK_POINT_BYTES * points_after_warmup / 2**20

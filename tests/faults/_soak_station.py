@@ -7,6 +7,10 @@ It runs what ``ampe fly`` runs at the base (telemetry, nodes, planner replanning
 :class:`~protocol.clock.LockstepClockParticipant` as its clock instead of the scaled wall clock,
 so hours of mission time pass as fast as the simulator and the planner allow. It ticks until the
 clock stops, then writes what it did (ticks, replans, uploads) to ``--out`` as JSON.
+
+``--inject-leak`` is a fault for the soak's own check (:mod:`tests.faults.test_soak` shows it is
+caught): the station keeps every telemetry message it takes from its links in a list that is
+never emptied, as a forgotten log or cache would.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from ground_station.agent.base_radio import BaseRadio
 from ground_station.agent.common import CommonAgent, CommonAgentSettings
@@ -37,6 +42,18 @@ def _vehicle(text: str) -> tuple[str, int, int]:
     return uav_id, int(sysid), int(port)
 
 
+def _keep_every_message(link: UavLink, kept: list[Any]) -> None:
+    """The injected leak: ``link``'s telemetry, as the agent drains it, also appended to ``kept``."""
+    drain = link.drain_telemetry
+
+    def drain_and_keep() -> list[Any]:
+        messages = drain()
+        kept.extend(messages)
+        return messages
+
+    link.drain_telemetry = drain_and_keep  # type: ignore[method-assign]
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="soak-station", description=__doc__)
     parser.add_argument("scenario", type=Path)
@@ -46,6 +63,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--ledger", type=Path, required=True, help="the base's data ledger file")
     parser.add_argument("--planner-budget-wall-s", type=float, default=1.0)
     parser.add_argument("--out", type=Path, required=True, help="JSON file written at the end")
+    parser.add_argument("--inject-leak", action="store_true",
+                        help="fault: keep every telemetry message received, forever")
     return parser
 
 
@@ -59,6 +78,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                                                   component_id=GCS_COMPONENT_ID), target_system=sysid)
         for uav_id, sysid, port in args.vehicle
     }
+    leaked: list[Any] = []
+    if args.inject_leak:
+        for link in links.values():
+            _keep_every_message(link, leaked)
     ledger = DataLedger(args.ledger)
     clock = LockstepClockParticipant(bus, PARTICIPANT_ID, join_timeout_s=60.0)
     radio = BaseRadio(bus, ledger, node_ids=[n.id for n in scenario.nodes], pos_ned_m=scenario.base.pos_ned_m,
@@ -96,6 +119,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                            for u, up in agent.uplinks.items()},
         "telemetry_messages": {u: t.messages for u, t in agent.telemetry.uavs.items()},
         "delivered": list(ledger.delivered_ids()),
+        "track_points": {u: len(h) for u, h in agent.telemetry.history.items()},
+        "messages_leaked": len(leaked),
     }
     args.out.write_text(json.dumps(result, indent=1))
     return 0
