@@ -311,7 +311,7 @@ def bench_case(case: Case, quick: bool, kept_mono: dict[str, Any] | None = None)
             reference_proven_optimal=reference is not None
             and lower_bound is not None
             and reference <= lower_bound * (1 + 1e-4) + 1e-9,
-            note=(kept_mono.get("note") or "") + " [stored row of an earlier run, not rerun]",
+            note=" ".join(filter(None, [kept_mono.get("note"), "[stored row of an earlier run, not rerun]"])),
         )
         rows.append(kept_mono)
     fast_ms = fast_times_ms(case, 11 if quick else 31) if runs["fast"].plan is not None else []
