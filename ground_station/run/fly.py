@@ -195,11 +195,14 @@ def vehicle_link_params(real_time_factor: float) -> list[str]:
     """The vehicles' mission-transfer timers (kept on the wall clock by ``ampe-sim``) put on mission
     time, like the links, never below the parameters' lower limits; and the ground-station
     failsafe set to continue the mission (``AMPE_FS_GCS_ACT=0``): the fleet flies on when the
-    ground station goes down, which comes back and takes over (:mod:`ground_station.run.station`)."""
+    ground station goes down, which comes back and takes over (:mod:`ground_station.run.station`).
+    A UAV done with its mission, or sent home, is recovered there (``AMPE_RTL_AUTOLND=1``): it
+    leaves the airspace instead of circling the base with the others until its battery is gone."""
     return [
         f"AMPE_MIS_RTRY_MS={max(50, round(1500 / real_time_factor))}",
         f"AMPE_MIS_TOUT_MS={max(100, round(10_000 / real_time_factor))}",
         "AMPE_FS_GCS_ACT=0",
+        "AMPE_RTL_AUTOLND=1",
     ]
 
 
@@ -245,6 +248,10 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
         seed = scenario.scenario.seed if settings.seed is None else settings.seed
         rtf = settings.real_time_factor
         until_s = scenario.scenario.duration_s if settings.until_s is None else settings.until_s
+        kill_at_s = settings.faults.kill_station_at_s
+        if kill_at_s is not None and kill_at_s >= until_s:
+            raise InputError("command line", "--kill-station-at",
+                             f"{kill_at_s:g} s is not before the end of the run at {until_s:g} s")
         # Everything the vehicles talk to is up before the simulator starts, so no mission time
         # passes while the ground station gets ready.
         gcs_port, companion_port = free_udp_blocks(2, len(scenario.uavs), SIM_PORT_STRIDE)
