@@ -231,6 +231,11 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
             "command line", "--real-time-factor", f"must be > 0, got {settings.real_time_factor}"
         )
     _check_faults(scenario, settings.faults)
+    until_s = scenario.scenario.duration_s if settings.until_s is None else settings.until_s
+    kill_at_s = settings.faults.kill_station_at_s
+    if kill_at_s is not None and kill_at_s >= until_s:
+        raise InputError("command line", "--kill-station-at",
+                         f"{kill_at_s:g} s is not before the end of the run at {until_s:g} s")
     out = settings.out_dir
     claim_run_dir(out)
     run = FlyRun(scenario=scenario, scenario_path=scenario_path, settings=settings)
@@ -247,11 +252,6 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
     try:
         seed = scenario.scenario.seed if settings.seed is None else settings.seed
         rtf = settings.real_time_factor
-        until_s = scenario.scenario.duration_s if settings.until_s is None else settings.until_s
-        kill_at_s = settings.faults.kill_station_at_s
-        if kill_at_s is not None and kill_at_s >= until_s:
-            raise InputError("command line", "--kill-station-at",
-                             f"{kill_at_s:g} s is not before the end of the run at {until_s:g} s")
         # Everything the vehicles talk to is up before the simulator starts, so no mission time
         # passes while the ground station gets ready.
         gcs_port, companion_port = free_udp_blocks(2, len(scenario.uavs), SIM_PORT_STRIDE)

@@ -72,6 +72,7 @@ def _assert_lost_uav_replanned(summary: dict[str, Any], out: Path, *, replanned_
         (["--lose-uav", "uav2"], "not UAV@SECONDS"),
         (["--lose-uav", "uav1@10", "--lose-uav", "uav2@20"], "at least one UAV"),
         (["--kill-station-at", "-5"], "must be >= 0"),
+        (["--kill-station-at", "30", "--until-s", "20"], "not before the end of the run"),
     ],
 )
 def test_a_bad_fault_flag_is_one_line_and_exit_2(flags: list[str], reason: str, tmp_path: Path) -> None:
