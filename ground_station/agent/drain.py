@@ -6,9 +6,10 @@ times as fast). The estimator compares the battery reports with what the model w
 drawn over the same flight, over the last ``window_s``: at air speed ``V`` (ground velocity
 minus the scenario's steady wind) the model's draw per metre is taken to grow as
 ``(V / V_cruise)^2`` (parasitic drag dominates at these speeds), so a UAV that flew fast to
-catch up on its plan is not mistaken for a drained one. A ratio below ``anomaly_ratio`` is the
-model's own error and reads 1, as does anything below 1: a plan is never made on less energy
-per metre than the model's.
+catch up on its plan is not mistaken for a drained one. The turns still cost what the model
+does not charge (a UAV flying the thesis routes measures 1.3-1.4): a ratio below
+``anomaly_ratio`` is the model's own error and reads 1, as does anything below 1, so a plan is
+never made on less energy per metre than the model's.
 
 The planners keep their linear model: a UAV that drains ``k`` times faster can fly, on the
 model, what ``(E - E_reserve) / k`` pays for, so the fleet state gives them that usable energy
@@ -31,7 +32,7 @@ class DrainSettings:
 
     window_s: float = 120.0
     min_air_m: float = 600.0
-    anomaly_ratio: float = 1.4
+    anomaly_ratio: float = 1.8
     max_ratio: float = 10.0
 
 

@@ -15,7 +15,8 @@ station's clock from when the fix was first seen, not from the vehicle's own tim
 lags when the simulator falls behind): the fleet state reports it dead, so the planner drops
 it and gives its unvisited nodes to the others, and a plan that still flies it is stale
 (``LOST``). What it collected stays collected: that data went down with it unless delivered.
-A UAV heard again is alive again.
+A UAV heard again is alive again. A UAV recovered at home (its autopilot disarmed) flies no
+more: the planners do not count on it either.
 
 Batteries: a UAV that drains faster than the planners' energy model (:mod:`.drain`) is given
 to them with the usable energy that model can spend at its measured drain ratio, and its plan's
@@ -89,6 +90,7 @@ class _Uav:
     mode: str = "?"
     mission_seq: int = -1
     mission_state: int = 0
+    landed: bool = False
 
 
 class FleetView:
@@ -119,9 +121,12 @@ class FleetView:
 
     # --- observations -------------------------------------------------------------------------
 
-    def observe_uav(self, state: UavState, *, mode: str, mission_seq: int, mission_state: int) -> None:
+    def observe_uav(self, state: UavState, *, mode: str, mission_seq: int, mission_state: int,
+                    landed: bool = False) -> None:
+        """A UAV's fix; ``landed``: its autopilot reports it recovered (disarmed)."""
         u = self.uavs[state.uav_id]
         u.state, u.mode, u.mission_seq, u.mission_state = state, mode, mission_seq, mission_state
+        u.landed = landed
         self._drain[state.uav_id].observe(state.t_s, state.battery_propulsion_j, state.vel_ned_m_s)
         pos = np.asarray(state.pos_ned_m)
         for node_id, _node in self.nodes.items():
@@ -228,7 +233,7 @@ class FleetView:
                     battery_transceiver_j=u.state.battery_transceiver_j,
                     buffer_used_bits=sum(bits[n] for n in u.collected if message_name(n) not in delivered),
                     held_message_ids=held,
-                    alive=uav_id not in lost,
+                    alive=uav_id not in lost and not u.landed,
                 )
             )
         nodes = tuple(

@@ -207,6 +207,7 @@ class PlannerReactor(Reactor):
                 mode=str(p["mode"]),
                 mission_seq=int(_f(p["mission_seq"])),
                 mission_state=int(_f(p["mission_state"])),
+                landed=bool(p.get("landed", False)),
             )
             collected = p.get("collected_nodes", ())
             if isinstance(collected, tuple) and collected:

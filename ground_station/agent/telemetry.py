@@ -12,7 +12,8 @@ Messages read (units are converted here, nowhere else in the agent):
   scenario's local tangent plane; ``LOCAL_POSITION_NED`` is used until a global fix comes;
 * ``BATTERY_STATUS`` id 0 (propulsion) and 1 (transceiver): ``energy_consumed`` in hJ,
   subtracted from the scenario's capacities;
-* ``HEARTBEAT`` custom mode (ArduPlane numbering) of the autopilot only (the companion's
+* ``HEARTBEAT`` custom mode (ArduPlane numbering) and armed flag (disarmed: recovered, on the
+  ground) of the autopilot only (the companion's
   heartbeat, routed through the vehicle, carries no flight mode), ``MISSION_CURRENT`` (seq,
   total, mission state), ``MISSION_ITEM_REACHED`` (every seq reached since the last post);
 * ``AMPE_PLAN_SUMMARY`` from the companion (component 191): the plan it verified against
@@ -47,6 +48,7 @@ MISSION_STATE_COMPLETE = 5  # MISSION_STATE_COMPLETE (common.xml)
 
 _GCS_TYPE = 6  # MAV_TYPE_GCS
 _AUTOPILOT_INVALID = 8  # MAV_AUTOPILOT_INVALID
+_ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 _STATE_ACTIVE = 4  # MAV_STATE_ACTIVE
 _COMPANION_COMPONENT_ID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 
@@ -71,6 +73,7 @@ class UavTelemetry:
     mission_seq: int = -1
     mission_total: int = 0
     mission_state: int = 0
+    landed: bool = False  # the autopilot's heartbeat says disarmed: recovered, flying no more
     reached: list[int] = field(default_factory=list)
     reached_log: list[tuple[float, int]] = field(default_factory=list)  # (vehicle time, seq)
     messages: int = 0
@@ -110,6 +113,7 @@ class UavTelemetry:
                 self.battery_transceiver_j = self.capacity_transceiver_j - used_j
         elif kind == "HEARTBEAT" and msg.autopilot != _AUTOPILOT_INVALID:
             self.mode = int(msg.custom_mode)
+            self.landed = not msg.base_mode & _ARMED_FLAG
         elif kind == "AMPE_PLAN_SUMMARY" and msg.get_srcComponent() == _COMPANION_COMPONENT_ID:
             if not any(plan_id == msg.plan_id for _t, plan_id in self.companion_plans):
                 self.companion_plans.append((self.t_s, int(msg.plan_id)))
@@ -136,6 +140,7 @@ class TrackPoint:
     pos_ned_m: tuple[float, float, float]
     battery_propulsion_j: float
     mode: str
+    airborne: bool = True
 
 
 class TelemetryReactor(Reactor):
@@ -189,6 +194,7 @@ class TelemetryReactor(Reactor):
                             pos_ned_m=state.pos_ned_m,
                             battery_propulsion_j=state.battery_propulsion_j,
                             mode=state.mode_name,
+                            airborne=not state.landed,
                         )
                     )
             if state.pos_ned_m is not None:
@@ -229,6 +235,7 @@ def state_token(
             "mission_seq": state.mission_seq,
             "mission_total": state.mission_total,
             "mission_state": state.mission_state,
+            "landed": state.landed,
             "reached_seqs": tuple(float(s) for s in reached),
             "collected_nodes": tuple(collected),
             "companion_plan_id": state.companion_plans[-1][1] if state.companion_plans else -1,

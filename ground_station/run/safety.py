@@ -3,7 +3,9 @@ UAVs inside each other's anti-collision box (thesis 5.2: ``|p_i - p_j| >= d_col`
 
 The tracks are the ground station's position fixes on the vehicles' own clock (one simulator
 clock for the whole fleet), compared on a common time grid by linear interpolation: a fix every
-0.1-2 s at speeds under 25 m/s, so a pass between fixes is missed by a few metres at most.
+0.1-2 s at speeds under 25 m/s, so a pass between fixes is missed by a few metres at most. A
+UAV recovered at home (on the ground) is out of the airspace: separation counts only while both
+UAVs of a pair fly.
 """
 
 from __future__ import annotations
@@ -34,6 +36,10 @@ def safety_summary(sc: Scenario, tracks: Mapping[str, Sequence[TrackPoint]]) -> 
     pairs: dict[str, Any] = {}
     for a, b in itertools.combinations(sorted(tracks), 2):
         times_s, pos_a, pos_b = _on_common_grid(tracks[a], tracks[b])
+        if len(times_s) == 0:
+            continue
+        flying = _airborne(times_s, tracks[a]) & _airborne(times_s, tracks[b])
+        times_s, pos_a, pos_b = times_s[flying], pos_a[flying], pos_b[flying]
         if len(times_s) == 0:
             continue
         offset = np.abs(pos_a - pos_b)
@@ -67,6 +73,13 @@ def _on_common_grid(a: Sequence[TrackPoint], b: Sequence[TrackPoint]
         return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
     grid = np.arange(lo, hi + 1e-9, GRID_S)
     return grid, _interp(grid, t_a, a), _interp(grid, t_b, b)
+
+
+def _airborne(grid_s: np.ndarray, track: Sequence[TrackPoint]) -> np.ndarray:
+    """Whether the UAV flew at each grid time: its state at the latest fix at or before it."""
+    t_s = np.array([p.t_s for p in track])
+    k = np.clip(np.searchsorted(t_s, grid_s, side="right") - 1, 0, len(track) - 1)
+    return np.array([track[i].airborne for i in k], dtype=bool)
 
 
 def _interp(grid_s: np.ndarray, t_s: np.ndarray, track: Sequence[TrackPoint]) -> np.ndarray:

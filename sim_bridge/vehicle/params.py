@@ -79,6 +79,14 @@ VEHICLE_PARAMS: tuple[ParamSpec, ...] = (
     _f("AMPE_ARSPD_MIN", 14.0, 10.0, 30.0, "lowest airspeed accepted from DO_CHANGE_SPEED, m/s"),
     _f("AMPE_ARSPD_MAX", 26.0, 12.0, 40.0, "highest airspeed accepted from DO_CHANGE_SPEED, m/s"),
     _f("AMPE_RTL_ALT", 100.0, 20.0, 1000.0, "RTL altitude above home, m"),
+    _i(
+        "AMPE_RTL_AUTOLND",
+        0,
+        0,
+        1,
+        "1: at the end of its mission, and in RTL, the vehicle flies home and is recovered there "
+        "(on the ground, disarmed, drawing no energy; ArduPlane RTL_AUTOLAND)",
+    ),
     _f(
         "AMPE_FS_OFB_TOUT",
         1.0,

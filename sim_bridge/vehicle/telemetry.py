@@ -62,6 +62,7 @@ class TelemetryView:
     mission_total: int
     mission_state: int
     nav: NavFigures
+    landed: bool = False  # recovered at home (AMPE_RTL_AUTOLND): on the ground, disarmed
 
 
 _FULL_V = 16.8  # a 4S pack: the voltage telemetry shows falls linearly with the energy left
@@ -80,9 +81,9 @@ def build_heartbeat(v: TelemetryView) -> Any:
     return mavlink.MAVLink_heartbeat_message(
         mavlink.MAV_TYPE_FIXED_WING,
         mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-        heartbeat_base_mode(v.mode, armed=True),  # airborne from the start: always armed
+        heartbeat_base_mode(v.mode, armed=not v.landed),  # airborne from the start until recovered
         v.mode,
-        mavlink.MAV_STATE_ACTIVE,
+        mavlink.MAV_STATE_STANDBY if v.landed else mavlink.MAV_STATE_ACTIVE,
         3,
     )
 
@@ -269,9 +270,10 @@ def build_nav_controller_output(v: TelemetryView) -> Any:
 
 
 def build_extended_sys_state(v: TelemetryView) -> Any:
-    """Fixed wing, in the air (the vehicle starts airborne and never lands)."""
+    """Fixed wing, in the air (it starts airborne) until recovered at home."""
     return mavlink.MAVLink_extended_sys_state_message(
-        mavlink.MAV_VTOL_STATE_UNDEFINED, mavlink.MAV_LANDED_STATE_IN_AIR
+        mavlink.MAV_VTOL_STATE_UNDEFINED,
+        mavlink.MAV_LANDED_STATE_ON_GROUND if v.landed else mavlink.MAV_LANDED_STATE_IN_AIR,
     )
 
 

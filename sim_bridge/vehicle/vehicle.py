@@ -9,6 +9,10 @@ failsafes of :mod:`.failsafes`:
 * propulsion energy below ``AMPE_FS_BATT_RES`` -> RTL (``AMPE_FS_BATT_ENA``);
 * leaving the flight-area box (+ ``AMPE_FS_AREA_MRG``) -> RTL (``AMPE_FS_AREA_ENA``).
 
+With ``AMPE_RTL_AUTOLND`` a vehicle in RTL, or done with its mission, flies home and is
+recovered there: it stops where it is over home, reports itself on the ground and disarmed, and
+draws no more energy (a net or deck recovery at the base, which the X-8 model does not fly).
+
 On a :class:`~sim_bridge.vehicle.links.LinkGroup` (several telemetry links, as the ground
 station's long-range radio and the companion's local link) the vehicle answers a request on the
 link it came in on and keeps one telemetry schedule per link: ``MAV_CMD_SET_MESSAGE_INTERVAL``
@@ -28,7 +32,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -195,6 +199,7 @@ class Vehicle:
         self._mission_started = False
         self.propulsion_used_j = 0.0
         self.transceiver_used_j = 0.0
+        self.landed = False  # recovered at home (AMPE_RTL_AUTOLND): it flies no more
         self.reached_log: list[tuple[int, float]] = []  # (seq, sim time) of every MISSION_ITEM_REACHED
         # (sim time, text) of mode changes, failsafes and refusals; bounded so that a flood of
         # refused requests on a link cannot grow the vehicle without limit.
@@ -254,13 +259,26 @@ class Vehicle:
 
     def advance(self, dt_s: float) -> None:
         """The first half of :meth:`step`: fly, verify, failsafes, mission timers (no streams)."""
-        self._model.step(dt_s, self._guidance())
         self._t_s += dt_s
-        self.propulsion_used_j += self._model.state.propulsion_power_w * dt_s * self.config.drain_factor
-        if self.mode == _AUTO:
-            self._engine.update()
-        self._failsafes()
+        if not self.landed:
+            self._model.step(dt_s, self._guidance())
+            self.propulsion_used_j += self._model.state.propulsion_power_w * dt_s * self.config.drain_factor
+            if self.mode == _AUTO:
+                self._engine.update()
+            self._failsafes()
+            self._recover_at_home()
         self.mission.tick()
+
+    def _recover_at_home(self) -> None:
+        """With ``AMPE_RTL_AUTOLND``: a vehicle over home in RTL, or circling home after its
+        mission, is recovered (a net or deck landing, not flown): it stops on the spot."""
+        if not self.params.get_int("AMPE_RTL_AUTOLND"):
+            return
+        going_home = self.mode == _RTL or (self.mode == _AUTO and self._engine.complete)
+        reach_m = self.params.get("AMPE_LOIT_RAD") + self.params.get("AMPE_WP_RADIUS")
+        if going_home and _dist_2d(self._model.state.pos_ned_m, self.home_ned_m) <= reach_m:
+            self.landed = True
+            self._event("recovered at home: on the ground, disarmed", mavlink.MAV_SEVERITY_INFO)
 
     def geodetic_request(self) -> tuple[tm.GeodeticCache, Vec3] | None:
         """The position the telemetry due now will convert to WGS84, and the cache it will look in
@@ -319,7 +337,7 @@ class Vehicle:
             state = (
                 mavlink.MISSION_STATE_PAUSED if self._mission_started else mavlink.MISSION_STATE_NOT_STARTED
             )
-        return tm.TelemetryView(
+        view = tm.TelemetryView(
             t_s=self._t_s,
             sysid=self.config.sysid,
             mode=self.mode,
@@ -341,6 +359,15 @@ class Vehicle:
             mission_total=len(self._engine.commands),
             mission_state=state,
             nav=self._model.nav,
+        )
+        if not self.landed:
+            return view
+        # Recovered: at rest where it came down, on the surface below (home's datum).
+        n, e, _ = s.pos_ned_m
+        return replace(
+            view, pos_ned_m=(n, e, self.home_ned_m[2]), vel_ned_m_s=(0.0, 0.0, 0.0), roll_rad=0.0,
+            pitch_rad=0.0, rates_frd_rad_s=(0.0, 0.0, 0.0), airspeed_m_s=0.0, throttle_01=0.0,
+            propulsion_power_w=0.0, landed=True,
         )
 
     # -- guidance per mode ----------------------------------------------------------------------
@@ -483,9 +510,11 @@ class Vehicle:
         self._broadcast(tm.build_mission_current(self._view()))
 
     def _on_complete(self) -> None:
-        # Mission done: keep circling the last navigation target (ArduPlane would RTL).
-        self._hold_ned_m = self._auto_origin_ned_m
-        self._auto_cmd = self._orbit(self._auto_origin_ned_m)
+        # Mission done: keep circling the last navigation target (ArduPlane would RTL), or,
+        # with AMPE_RTL_AUTOLND, fly home to be recovered there.
+        target = self._rtl_target() if self.params.get_int("AMPE_RTL_AUTOLND") else self._auto_origin_ned_m
+        self._hold_ned_m = target
+        self._auto_cmd = self._orbit(target)
 
     # -- failsafes ------------------------------------------------------------------------------
 

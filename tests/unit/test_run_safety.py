@@ -45,3 +45,15 @@ def test_parallel_tracks_outside_the_box_pass() -> None:
     out = safety_summary(sc, tracks)
     assert out["pairs"]["uav1-uav2"]["least_distance_m"] == pytest.approx(60.0)
     assert out["every_uav_above_reserve"] and out["no_pair_inside_anti_collision_box"]
+
+
+def test_a_uav_recovered_at_home_is_out_of_the_airspace() -> None:
+    sc = load_scenario(SCENARIO)
+    # Both end at the same spot, but uav1 was recovered there (on the ground) before uav2 came
+    # (its last fix, height included, held: a pair counted flying would be inside the box).
+    parked = [TrackPoint(t_s=float(t), pos_ned_m=(0.0, 0.0, -100.0), battery_propulsion_j=300e3, mode="AUTO",
+                         airborne=t < 5) for t in range(30)]
+    arriving = _track(0.0, 30, (300.0, 0.0, -100.0), (-10.0, 0.0, 0.0), (400e3, 350e3))
+    out = safety_summary(sc, {"uav1": parked, "uav2": arriving})
+    assert out["no_pair_inside_anti_collision_box"]
+    assert out["pairs"]["uav1-uav2"]["least_distance_m"] > 200.0  # only the first 5 s count
