@@ -30,9 +30,6 @@ def _tlog_types(path: Path) -> dict[str, int]:
 
 
 @pytest.mark.sitl
-# Behind --run-slow: in one fresh-clone run in three the mission was not complete by 450 s (a node
-# missed by its UAV, handed to the other and collected too late to be delivered).
-@pytest.mark.slow
 @pytest.mark.timeout(200)
 def test_fly_thesis_static_to_completion(tmp_path: Path) -> None:
     """Scenario thesis_static.toml at 10x real time (about 35 s wall here): the mission completes
@@ -86,6 +83,8 @@ def test_fly_thesis_static_to_completion(tmp_path: Path) -> None:
         assert (out / "plots" / f"{plot}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (out / "ledger.jsonl").exists()
     assert_custody_balanced(summary)  # collected = delivered + still held, by message id
+    assert all(n["delivered_bits"] == n["data_bits"] for n in summary["nodes"].values()), summary["nodes"]
+    assert summary["safety"]["every_uav_above_reserve"], summary["safety"]
 
 
 @pytest.mark.sitl
