@@ -16,10 +16,11 @@ after ``warmup_s`` of mission time with the first sample at or after it: a leak 
 number of replans, uploads and radio frames, so it shows as growth over the run.
 
 :func:`rss_bound_mb` is the growth a process may show: :data:`RSS_SLACK_MB` for allocator pools
-and arenas filling (normal runs here grow by less than 0.2 MB), plus, for the station, the one
-record it keeps by design for the whole run, its flown-track history (one point per position
-report, for the plots: :data:`TRACK_POINT_BYTES` each). A leak hides at first in the memory the
-allocator already holds (about 3-4 MB in the station here), then shows one for one.
+and arenas filling (the 5-minute runs here grow by less than 0.2 MB), plus, for the station, what
+it keeps by design for the run's summary and plots: its flown-track history (one point per
+position report, :data:`TRACK_POINT_BYTES` each) and the records of every replan and upload
+(:data:`REPLAN_RECORDS_BYTES` per replan). A leak hides at first in the memory the allocator
+already holds (3-4 MB in the station here), then shows one for one.
 """
 
 from __future__ import annotations
@@ -52,6 +53,9 @@ PORT_STRIDE = 10  # ampe-sim: vehicle k listens on --gcs-port + 10 k and --compa
 
 RSS_SLACK_MB = 2.0
 TRACK_POINT_BYTES = 320  # one TrackPoint: 296 B measured with tracemalloc, and its list slot
+REPLAN_RECORDS_BYTES = 16 * 1024
+"""Per replan: in a two-hour soak the station's RSS grew by 12 KB per replan beyond its track
+history (the replan record, its upload records, adopted plans); a third more for margin."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -231,10 +235,11 @@ def growth(samples: tuple[Sample, ...], *, warmup_s: float) -> dict[str, Growth]
 
 def rss_bound_mb(result: SoakResult, process: str, *, warmup_s: float) -> float:
     """How much ``process``'s RSS may grow after ``warmup_s`` (see the module docstring). The track
-    points recorded after the warm-up are counted pro rata of mission time: the position reports
-    come at a fixed rate."""
+    points and replans after the warm-up are counted pro rata of mission time: position reports
+    and replans come at a steady rate."""
     if process != "station":
         return RSS_SLACK_MB
+    after = max(0.0, result.mission_s - warmup_s) / result.mission_s
     points = sum(result.station["track_points"].values())
-    points_after_warmup = points * max(0.0, result.mission_s - warmup_s) / result.mission_s
-    return RSS_SLACK_MB + TRACK_POINT_BYTES * points_after_warmup / 2**20
+    kept_bytes = TRACK_POINT_BYTES * points + REPLAN_RECORDS_BYTES * result.station["replans"]
+    return RSS_SLACK_MB + kept_bytes * after / 2**20

@@ -3,9 +3,10 @@ mission time, and no process's memory or handles grow (see :mod:`tests.faults._s
 
 Pass criterion, for the simulator and the station alike: after the warm-up, resident memory
 grows by less than :func:`~tests.faults._soak_rig.rss_bound_mb` (2 MB of allocator slack, plus
-the station's flown-track history at 320 B a point: 2.5 MB for the short run, about 18 MB for
-the two-hour one), and open file descriptors and sockets never exceed their count at the end of
-the warm-up. The check is shown to catch a leak: the same short soak with the station keeping
+what the station keeps by design: its flown-track history at 320 B a point and 16 KB of records
+per replan; 2.8 MB for the short run, about 28 MB for the two-hour one, where the station grew
+17.4 MB), and open file descriptors and sockets never exceed their count at the end of the
+warm-up. The check is shown to catch a leak: the same short soak with the station keeping
 every telemetry message it receives (about 60 a mission second, some 330 B each) fails it.
 The short runs (5 min of mission time, about 20 s wall each) are in the default suite; the
 two-hour run needs ``--run-slow`` (about 11 min wall here). ``benchmarks/soak.py`` runs the same
