@@ -141,7 +141,8 @@ class CommonAgent:
 
     def mission_over(self) -> bool:
         """Nothing left to do: every node the plan has not abandoned (out of reach) is collected,
-        and every UAV the latest plan flies has finished its mission."""
+        and every UAV the latest plan flies has finished its mission or been recovered (landed:
+        a mission uploaded to it after that is never flown)."""
         plan = self.planner.current
         if plan is None:
             return False
@@ -154,8 +155,10 @@ class CommonAgent:
         for uav_id, uplink in self.uplinks.items():
             if uav_id not in flying:
                 continue
-            flown = [r for r in uplink.records if r.plan_id == plan.plan_id and r.result == "success"]
             state = self.telemetry.uavs[uav_id]
+            if state.landed:
+                continue
+            flown = [r for r in uplink.records if r.plan_id == plan.plan_id and r.result == "success"]
             if (
                 not flown
                 or state.mission_state != MISSION_STATE_COMPLETE

@@ -161,12 +161,16 @@ MAX_SEPARATION_REPAIRS = 12
 
 
 def first_conflict(problem: PlanningProblem, scheds: Sequence[UavSchedule]) -> tuple[int, int, int] | None:
-    """First (step, a, b) at which two airborne UAVs are inside each other's anti-collision box."""
+    """First (step, a, b) at which two airborne UAVs are inside each other's anti-collision box.
+
+    The step a UAV reaches home counts too (the thesis model, 5.24, lets a UAV at home go): two
+    UAVs reaching the base at the same step come from different sides to the same point, and a
+    real UAV is only recovered after it got there, so their arrivals are kept a step apart."""
     sep = np.asarray(problem.params.anti_collision_ned_m[: problem.dims])
     first: tuple[int, int, int] | None = None
     for a in range(len(scheds)):
         for b in range(a + 1, len(scheds)):
-            m = min(scheds[a].finish_step, scheds[b].finish_step)
+            m = min(scheds[a].finish_step, scheds[b].finish_step) + 1
             if m <= 1:
                 continue
             close = np.all(np.abs(scheds[a].pos[1:m] - scheds[b].pos[1:m]) < sep[None, :], axis=1)

@@ -427,8 +427,10 @@ class MilpModel:
                         bs += [b1, b2]
                     ix.bcol[(p, q, i)] = bs
                     cols, coefs = list(bs), [1.0] * len(bs)
-                    for h in (p, q):  # relaxed while either UAV is home
-                        b_home = ix.bwp.get((h, i, home_w))
+                    # Relaxed once either UAV was home at the step before: the step it gets
+                    # there counts (two UAVs must not reach the base at the same step).
+                    for h in (p, q):
+                        b_home = ix.bwp.get((h, i - 1, home_w))
                         if b_home is not None:
                             cols.append(b_home)
                             coefs.append(-1.0)

@@ -160,7 +160,8 @@ def _anti_collision(
     ids = sorted(paths)
     for a_k, a in enumerate(ids):
         for b in ids[a_k + 1 :]:
-            for i in range(1, min(finish[a], finish[b])):
+            # The step the first of the two reaches home counts (see grounding.first_conflict).
+            for i in range(1, min(finish[a], finish[b], len(paths[a]) - 1, len(paths[b]) - 1) + 1):
                 diff = np.abs(paths[a][i] - paths[b][i])
                 if np.all(diff < sep - _TOL):
                     out.append(

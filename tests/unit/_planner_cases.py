@@ -23,9 +23,10 @@ def tiny_case(node_north_m: float = 350.0, **params: Any) -> PlanningProblem:
 
 def tiny_two_uav_case(**params: Any) -> PlanningProblem:
     """Two UAVs beside the base (20 m west and east of it, 10 m south), a node 350 m north and
-    one 350 m east; 5 steps of 10 s, square speed polyhedron."""
+    one 250 m east (so that they need not reach the base at the same step); 5 steps of 10 s,
+    square speed polyhedron."""
     return make_problem(
-        nodes={"n1": (350.0, 0.0, -100.0), "n2": (0.0, 350.0, -100.0)},
+        nodes={"n1": (350.0, 0.0, -100.0), "n2": (0.0, 250.0, -100.0)},
         uavs={"u1": (-10.0, -20.0, -100.0), "u2": (-10.0, 20.0, -100.0)},
         **{**_TINY, "horizon_steps": 5, **params},
     )

@@ -142,3 +142,15 @@ def test_not_enough_battery_names_the_uav() -> None:
     with pytest.raises(InfeasibleMission) as err:
         FastPlanner().plan(problem)
     assert err.value.constraint == "battery" and err.value.uav_id == "u1"
+
+
+def test_two_uavs_never_reach_the_base_at_the_same_step() -> None:
+    """Mirror-image routes bring both UAVs home at the same step, from two sides to one point: the
+    fast planner holds one back a step (the thesis model lets a UAV at home go, 5.24; a real one
+    is only recovered after it got there)."""
+    problem = make_problem(nodes={"a": (600.0, 300.0, -100.0), "b": (600.0, -300.0, -100.0)},
+                           uavs={"u1": (-60.0, 60.0, -100.0), "u2": (-60.0, -60.0, -100.0)})
+    plan = FastPlanner().plan(problem, time_limit_s=1.0)
+    finishes = sorted(u.finish_s for u in plan.uavs)
+    assert finishes[1] - finishes[0] >= problem.params.dt_s
+    assert validate_plan(plan, problem) == []
