@@ -6,9 +6,13 @@ Tiny cases have few steps and a square speed polyhedron so that the thesis MILP 
 
 from __future__ import annotations
 
+import itertools
 from typing import Any
 
-from ground_station.planning import PlanningProblem, make_problem
+import highspy
+import numpy as np
+
+from ground_station.planning import MilpModel, PlanningProblem, make_problem
 
 _TINY: dict[str, Any] = {"dt_s": 10.0, "horizon_steps": 4, "d_vel": 4, "d_con": 4}
 
@@ -42,3 +46,38 @@ def buffer_of_two_case() -> PlanningProblem:
         data_flow=True,
         horizon_steps=60,
     )
+
+
+def brute_force_by_leaf(problem: PlanningProblem) -> dict[tuple[int, int], float]:
+    """A one-UAV, one-node problem's exact objective per (visit step, home step), least over
+    every speed-sector sequence: each binary vector of the thesis MILP enumerated and the
+    remaining LP solved (no branch and bound). Its least value is the MILP's optimum."""
+    model = MilpModel(problem)
+    ix = model.ix
+    lp = model.lp.highs_lp()
+    lp.integrality_ = [highspy.HighsVarType.kContinuous] * lp.num_col_
+    h = highspy.Highs()
+    h.silent()
+    h.setOptionValue("threads", 1)  # as every planner's HiGHS: the thread pool is per process
+    h.passModel(lp)
+    lb0 = np.asarray(model.lp.lb)
+    ub0 = np.asarray(model.lp.ub)
+    ints = np.flatnonzero(np.asarray(model.lp.integer))
+    n_steps = problem.params.horizon_steps
+    best: dict[tuple[int, int], float] = {}
+    for sectors in itertools.product(range(problem.xi_vel.shape[0]), repeat=n_steps):
+        for visit in range(1, n_steps + 1):
+            for home in range(visit, n_steps + 1):
+                lb, ub = lb0.copy(), ub0.copy()
+                lb[ints] = ub[ints] = 0.0
+                for i, k in enumerate(sectors):
+                    lb[ix.bvel[(0, i)][k]] = ub[ix.bvel[(0, i)][k]] = 1.0
+                lb[ix.bwp[(0, visit, 0)]] = ub[ix.bwp[(0, visit, 0)]] = 1.0
+                for i in range(home, n_steps + 1):
+                    lb[ix.bwp[(0, i, 1)]] = ub[ix.bwp[(0, i, 1)]] = 1.0
+                h.changeColsBounds(len(lb), np.arange(len(lb), dtype=np.int32), lb, ub)
+                h.run()
+                if h.getModelStatus() == highspy.HighsModelStatus.kOptimal:
+                    obj = h.getInfo().objective_function_value
+                    best[(visit, home)] = min(best.get((visit, home), np.inf), obj)
+    return best

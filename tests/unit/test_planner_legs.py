@@ -6,56 +6,21 @@ from __future__ import annotations
 
 import itertools
 
-import highspy
 import numpy as np
 import pytest
 
-from ground_station.planning import MilpModel, PlanningProblem
 from ground_station.planning.legs import LegBounds
 from ground_station.planning.optimality import leg_costs
 from ground_station.planning.timing import UavTimingModel
-from tests.unit._planner_cases import tiny_case
-
-
-def _brute_force_by_leaf(problem: PlanningProblem) -> dict[tuple[int, int], float]:
-    """Per (visit step, home step) the least acceleration over every sector sequence: each
-    binary vector of the thesis MILP enumerated, the remaining LP solved (no branch and bound)."""
-    model = MilpModel(problem)
-    ix = model.ix
-    lp = model.lp.highs_lp()
-    lp.integrality_ = [highspy.HighsVarType.kContinuous] * lp.num_col_
-    h = highspy.Highs()
-    h.silent()
-    h.setOptionValue("threads", 1)
-    h.passModel(lp)
-    lb0 = np.asarray(model.lp.lb)
-    ub0 = np.asarray(model.lp.ub)
-    ints = np.flatnonzero(np.asarray(model.lp.integer))
-    n_steps = problem.params.horizon_steps
-    best: dict[tuple[int, int], float] = {}
-    for sectors in itertools.product(range(problem.xi_vel.shape[0]), repeat=n_steps):
-        for visit in range(1, n_steps + 1):
-            for home in range(visit, n_steps + 1):
-                lb, ub = lb0.copy(), ub0.copy()
-                lb[ints] = ub[ints] = 0.0
-                for i, k in enumerate(sectors):
-                    lb[ix.bvel[(0, i)][k]] = ub[ix.bvel[(0, i)][k]] = 1.0
-                lb[ix.bwp[(0, visit, 0)]] = ub[ix.bwp[(0, visit, 0)]] = 1.0
-                for i in range(home, n_steps + 1):
-                    lb[ix.bwp[(0, i, 1)]] = ub[ix.bwp[(0, i, 1)]] = 1.0
-                h.changeColsBounds(len(lb), np.arange(len(lb), dtype=np.int32), lb, ub)
-                h.run()
-                if h.getModelStatus() == highspy.HighsModelStatus.kOptimal:
-                    acc = h.getInfo().objective_function_value - problem.params.gamma_finish * home
-                    best[(visit, home)] = min(best.get((visit, home), np.inf), acc)
-    return best
+from tests.unit._planner_cases import brute_force_by_leaf, tiny_case
 
 
 def test_leg_cuts_stay_below_brute_force_for_every_leaf_and_raise_some() -> None:
     # a node 200 m north: flown in one step (190 m) it is a straight leg; given more steps
     # the UAV cannot slow below 18 m/s and must turn to waste the distance
     problem = tiny_case(200.0)
-    exact = _brute_force_by_leaf(problem)
+    gamma = problem.params.gamma_finish
+    exact = {leaf: obj - gamma * leaf[1] for leaf, obj in brute_force_by_leaf(problem).items()}
     legs = LegBounds(problem)
     n_steps = problem.params.horizon_steps
     raised = 0

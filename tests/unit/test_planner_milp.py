@@ -3,12 +3,9 @@ the decomposition lower bound against brute force and the proven MILP."""
 
 from __future__ import annotations
 
-import itertools
 import time
 from dataclasses import replace
 
-import highspy
-import numpy as np
 import pytest
 
 from ground_station.planning import (
@@ -23,42 +20,7 @@ from ground_station.planning import (
 from ground_station.planning.feasibility import objective_lower_bound
 from ground_station.planning.optimality import BoundNotApplicable, decomposition_bound
 from ground_station.planning.schedule import BASE, objective_terms, schedule_to_plan
-from tests.unit._planner_cases import tiny_case, tiny_two_uav_case
-
-
-def _brute_force(model: MilpModel) -> float:
-    """Enumerate every binary vector the model can take (sector per step, visit step,
-    home step) and solve the remaining LP: the exact optimum, without branch and bound."""
-    pr = model.problem
-    ix = model.ix
-    lp = model.lp.highs_lp()
-    lp.integrality_ = [highspy.HighsVarType.kContinuous] * lp.num_col_
-    h = highspy.Highs()
-    h.silent()
-    h.setOptionValue("threads", 1)  # as every planner's HiGHS: the thread pool is per process
-    h.passModel(lp)
-    lb0 = np.asarray(model.lp.lb)
-    ub0 = np.asarray(model.lp.ub)
-    ints = np.flatnonzero(np.asarray(model.lp.integer))
-    n_steps = pr.params.horizon_steps
-    k_dirs = pr.xi_vel.shape[0]
-    best = np.inf
-    for sectors in itertools.product(range(k_dirs), repeat=n_steps):
-        for visit in range(1, n_steps + 1):
-            for home in range(visit, n_steps + 1):
-                lb, ub = lb0.copy(), ub0.copy()
-                lb[ints] = 0.0
-                ub[ints] = 0.0
-                for i, k in enumerate(sectors):
-                    lb[ix.bvel[(0, i)][k]] = ub[ix.bvel[(0, i)][k]] = 1.0
-                lb[ix.bwp[(0, visit, 0)]] = ub[ix.bwp[(0, visit, 0)]] = 1.0
-                for i in range(home, n_steps + 1):
-                    lb[ix.bwp[(0, i, 1)]] = ub[ix.bwp[(0, i, 1)]] = 1.0
-                h.changeColsBounds(len(lb), np.arange(len(lb), dtype=np.int32), lb, ub)
-                h.run()
-                if h.getModelStatus() == highspy.HighsModelStatus.kOptimal:
-                    best = min(best, h.getInfo().objective_function_value)
-    return float(best)
+from tests.unit._planner_cases import brute_force_by_leaf, tiny_case, tiny_two_uav_case
 
 
 def test_milp_optimum_equals_brute_force_on_a_tiny_case() -> None:
@@ -67,7 +29,7 @@ def test_milp_optimum_equals_brute_force_on_a_tiny_case() -> None:
     res = model.solve(time_limit_s=30.0, mip_rel_gap=0.0)
     assert res.objective is not None and res.gap is not None
     assert res.gap <= 1e-6
-    assert res.objective == pytest.approx(_brute_force(MilpModel(problem)), rel=1e-6, abs=1e-6)
+    assert res.objective == pytest.approx(min(brute_force_by_leaf(problem).values()), rel=1e-6, abs=1e-6)
 
 
 def test_milp_plan_passes_the_independent_validator() -> None:
@@ -150,7 +112,7 @@ def test_objective_lower_bound_is_below_the_optimum() -> None:
 
 def test_decomposition_bound_is_below_the_optimum_and_proves_it_when_refined() -> None:
     problem = tiny_case()
-    optimum = _brute_force(MilpModel(problem))
+    optimum = min(brute_force_by_leaf(problem).values())
     relaxed = decomposition_bound(problem)
     assert relaxed.lower_bound <= optimum + 1e-6
     assert relaxed.objective is None or relaxed.objective >= optimum - 1e-6
