@@ -196,8 +196,8 @@ def vehicle_link_params(real_time_factor: float) -> list[str]:
     time, like the links, never below the parameters' lower limits; and the ground-station
     failsafe set to continue the mission (``AMPE_FS_GCS_ACT=0``): the fleet flies on when the
     ground station goes down, which comes back and takes over (:mod:`ground_station.run.station`).
-    A UAV done with its mission, or sent home, is recovered there (``AMPE_RTL_AUTOLND=1``): it
-    leaves the airspace instead of circling the base with the others until its battery is gone."""
+    A UAV sent home (retired by the planner, or by a failsafe) is recovered there
+    (``AMPE_RTL_AUTOLND=1``) instead of circling home until its battery is gone."""
     return [
         f"AMPE_MIS_RTRY_MS={max(50, round(1500 / real_time_factor))}",
         f"AMPE_MIS_TOUT_MS={max(100, round(10_000 / real_time_factor))}",

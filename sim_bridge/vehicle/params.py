@@ -84,8 +84,8 @@ VEHICLE_PARAMS: tuple[ParamSpec, ...] = (
         0,
         0,
         1,
-        "1: at the end of its mission, and in RTL, the vehicle flies home and is recovered there "
-        "(on the ground, disarmed, drawing no energy; ArduPlane RTL_AUTOLAND)",
+        "1: in RTL the vehicle is recovered once over home (on the ground, disarmed, drawing no "
+        "energy; ArduPlane RTL_AUTOLAND)",
     ),
     _f(
         "AMPE_FS_OFB_TOUT",

@@ -9,9 +9,10 @@ failsafes of :mod:`.failsafes`:
 * propulsion energy below ``AMPE_FS_BATT_RES`` -> RTL (``AMPE_FS_BATT_ENA``);
 * leaving the flight-area box (+ ``AMPE_FS_AREA_MRG``) -> RTL (``AMPE_FS_AREA_ENA``).
 
-With ``AMPE_RTL_AUTOLND`` a vehicle in RTL, or done with its mission, flies home and is
-recovered there: it stops where it is over home, reports itself on the ground and disarmed, and
-draws no more energy (a net or deck recovery at the base, which the X-8 model does not fly).
+With ``AMPE_RTL_AUTOLND`` a vehicle in RTL is recovered once over home: it stops where it is,
+reports itself on the ground and disarmed, and draws no more energy (a net or deck recovery at
+the base, which the X-8 model does not fly). A vehicle done with its mission keeps circling its
+last waypoint, ready for the next one.
 
 On a :class:`~sim_bridge.vehicle.links.LinkGroup` (several telemetry links, as the ground
 station's long-range radio and the companion's local link) the vehicle answers a request on the
@@ -270,13 +271,12 @@ class Vehicle:
         self.mission.tick()
 
     def _recover_at_home(self) -> None:
-        """With ``AMPE_RTL_AUTOLND``: a vehicle over home in RTL, or circling home after its
-        mission, is recovered (a net or deck landing, not flown): it stops on the spot."""
-        if not self.params.get_int("AMPE_RTL_AUTOLND"):
+        """With ``AMPE_RTL_AUTOLND``: a vehicle over home in RTL is recovered (a net or deck
+        landing, not flown): it stops on the spot."""
+        if not self.params.get_int("AMPE_RTL_AUTOLND") or self.mode != _RTL:
             return
-        going_home = self.mode == _RTL or (self.mode == _AUTO and self._engine.complete)
         reach_m = self.params.get("AMPE_LOIT_RAD") + self.params.get("AMPE_WP_RADIUS")
-        if going_home and _dist_2d(self._model.state.pos_ned_m, self.home_ned_m) <= reach_m:
+        if _dist_2d(self._model.state.pos_ned_m, self.home_ned_m) <= reach_m:
             self.landed = True
             self._event("recovered at home: on the ground, disarmed", mavlink.MAV_SEVERITY_INFO)
 
@@ -510,11 +510,9 @@ class Vehicle:
         self._broadcast(tm.build_mission_current(self._view()))
 
     def _on_complete(self) -> None:
-        # Mission done: keep circling the last navigation target (ArduPlane would RTL), or,
-        # with AMPE_RTL_AUTOLND, fly home to be recovered there.
-        target = self._rtl_target() if self.params.get_int("AMPE_RTL_AUTOLND") else self._auto_origin_ned_m
-        self._hold_ned_m = target
-        self._auto_cmd = self._orbit(target)
+        # Mission done: keep circling the last navigation target (ArduPlane would RTL).
+        self._hold_ned_m = self._auto_origin_ned_m
+        self._auto_cmd = self._orbit(self._auto_origin_ned_m)
 
     # -- failsafes ------------------------------------------------------------------------------
 

@@ -73,8 +73,9 @@ def test_battery_drain_moves_nodes_to_the_other_uav(tmp_path: Path) -> None:
     summary = fly_summary(SCENARIOS / "thesis_battery_drain.toml", tmp_path / "run", timeout_s=180)
     assert_thesis_run_ok(summary)
     retired = [r for r in summary["replans"] if r["adopted"] and "uav1" in r["retired"]]
-    why = [(r["started_s"], r["reason"]) for r in summary["replans"]]
-    assert retired and "drains" in retired[0]["reason"], why
+    why = [(r["started_s"], r["reason"], r["error"]) for r in summary["replans"]]
+    # Retired on the battery it has at the measured drain (the nominal draw would have let it fly on).
+    assert retired and "battery (UAV uav1)" in retired[0]["error"], why
     assert {n["collected_by"] for n in summary["nodes"].values()} == {"uav2"}
     assert summary["safety"]["batteries"]["uav1"]["above_reserve"]
     assert summary["uavs_in_last_plan"] == ["uav2"]
