@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -33,22 +34,22 @@ def safety_summary(sc: Scenario, tracks: Mapping[str, Sequence[TrackPoint]]) -> 
         lowest_01 /= uav.battery_propulsion_j
         batteries[uav.id] = {"lowest_01": round(lowest_01, 4), "reserve_01": uav.battery_reserve_01,
                              "above_reserve": lowest_01 >= uav.battery_reserve_01}
+    arrays = {uav_id: _TrackArrays.of(track) for uav_id, track in tracks.items() if len(track) >= 2}
     pairs: dict[str, Any] = {}
-    for a, b in itertools.combinations(sorted(tracks), 2):
-        times_s, pos_a, pos_b = _on_common_grid(tracks[a], tracks[b])
-        if len(times_s) == 0:
+    for a, b in itertools.combinations(sorted(arrays), 2):
+        ta, tb = arrays[a], arrays[b]
+        lo, hi = max(ta.t_s[0], tb.t_s[0]), min(ta.t_s[-1], tb.t_s[-1])
+        grid_s = np.arange(lo, hi + 1e-9, GRID_S) if hi > lo else np.zeros(0)
+        grid_s = grid_s[ta.airborne_at(grid_s) & tb.airborne_at(grid_s)]
+        if len(grid_s) == 0:
             continue
-        flying = _airborne(times_s, tracks[a]) & _airborne(times_s, tracks[b])
-        times_s, pos_a, pos_b = times_s[flying], pos_a[flying], pos_b[flying]
-        if len(times_s) == 0:
-            continue
-        offset = np.abs(pos_a - pos_b)
+        offset = np.abs(ta.pos_at(grid_s) - tb.pos_at(grid_s))
         dist_m = np.linalg.norm(offset, axis=1)
         k = int(np.argmin(dist_m))
         inside = np.all(offset < box_ned_m, axis=1)
         pairs[f"{a}-{b}"] = {
             "least_distance_m": round(float(dist_m[k]), 1),
-            "at_s": round(float(times_s[k]), 1),
+            "at_s": round(float(grid_s[k]), 1),
             "inside_anti_collision_box_s": round(float(np.count_nonzero(inside) * GRID_S), 1),
         }
     return {
@@ -61,27 +62,24 @@ def safety_summary(sc: Scenario, tracks: Mapping[str, Sequence[TrackPoint]]) -> 
     }
 
 
-def _on_common_grid(a: Sequence[TrackPoint], b: Sequence[TrackPoint]
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Both tracks' positions on a ``GRID_S`` grid over the time both were tracked."""
-    if len(a) < 2 or len(b) < 2:
-        return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
-    t_a = np.array([p.t_s for p in a])
-    t_b = np.array([p.t_s for p in b])
-    lo, hi = max(t_a[0], t_b[0]), min(t_a[-1], t_b[-1])
-    if hi <= lo:
-        return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
-    grid = np.arange(lo, hi + 1e-9, GRID_S)
-    return grid, _interp(grid, t_a, a), _interp(grid, t_b, b)
+@dataclass(frozen=True, kw_only=True)
+class _TrackArrays:
+    """One UAV's fixes as arrays: times, NED positions, and whether it flew at each."""
 
+    t_s: np.ndarray
+    pos_ned_m: np.ndarray
+    airborne: np.ndarray
 
-def _airborne(grid_s: np.ndarray, track: Sequence[TrackPoint]) -> np.ndarray:
-    """Whether the UAV flew at each grid time: its state at the latest fix at or before it."""
-    t_s = np.array([p.t_s for p in track])
-    k = np.clip(np.searchsorted(t_s, grid_s, side="right") - 1, 0, len(track) - 1)
-    return np.array([track[i].airborne for i in k], dtype=bool)
+    @classmethod
+    def of(cls, track: Sequence[TrackPoint]) -> _TrackArrays:
+        return cls(t_s=np.array([p.t_s for p in track]), pos_ned_m=np.array([p.pos_ned_m for p in track]),
+                   airborne=np.array([p.airborne for p in track], dtype=bool))
 
+    def pos_at(self, grid_s: np.ndarray) -> np.ndarray:
+        """Positions interpolated linearly at ``grid_s``."""
+        return np.stack([np.interp(grid_s, self.t_s, self.pos_ned_m[:, i]) for i in range(3)], axis=1)
 
-def _interp(grid_s: np.ndarray, t_s: np.ndarray, track: Sequence[TrackPoint]) -> np.ndarray:
-    pos = np.array([p.pos_ned_m for p in track])
-    return np.stack([np.interp(grid_s, t_s, pos[:, i]) for i in range(3)], axis=1)
+    def airborne_at(self, grid_s: np.ndarray) -> np.ndarray:
+        """Whether the UAV flew at each time: its state at the latest fix at or before it."""
+        k = np.clip(np.searchsorted(self.t_s, grid_s, side="right") - 1, 0, len(self.t_s) - 1)
+        return np.asarray(self.airborne[k], dtype=bool)
