@@ -19,7 +19,10 @@ endpoint speaks:
   (here: written to the state directory), or ``REFUSED_FULL`` when its buffer cannot take
   it; a full buffer refuses new data and never drops what it holds;
 * **beacon**: an empty broadcast frame every ``beacon_period_s`` tells other UAVs where
-  this one is.
+  this one is;
+* **taken earlier**: a node whose message another UAV already took answers a poll with
+  ``TAKEN_EARLIER`` (the holder's system id, the hand-over time); the reactor stops polling it
+  and passes the report on to the ground station, which learns where that data went.
 
 Custody: a message is deleted from the buffer only when the next holder has acknowledged
 it; until then it is offered again every ``offer_retry_s`` while the receiver is in range.
@@ -152,6 +155,7 @@ class DataReactor(Reactor):
         self._offered_to: dict[str, str] = {}  # message -> the station it was last offered to
         self._next_beacon_s = -math.inf
         self._refused_reported: set[str] = set()
+        self._taken_earlier: set[str] = set()  # nodes whose message another UAV took
         self._changed = True
         self._lock = threading.Lock()
         self._inbox: deque[RadioFrame] = deque()
@@ -260,6 +264,8 @@ class DataReactor(Reactor):
                 self._acknowledged(frame.sender_id, msg, t_s)
             elif event is CustodyEvent.REFUSED_FULL:
                 self._next_offer_s[self._name_of(msg)] = t_s + 10 * self.settings.offer_retry_s
+            elif event is CustodyEvent.TAKEN_EARLIER:
+                self._told_taken_earlier(frame.sender_id, msg)
 
     def _name_of(self, msg: Any) -> str:
         node = self._by_wire_id.get(msg.message_id)
@@ -307,10 +313,19 @@ class DataReactor(Reactor):
 
     # --- transmitting ---------------------------------------------------------------------------
 
+    def _told_taken_earlier(self, sender: str, msg: Any) -> None:
+        node = self._by_wire_id.get(msg.message_id)
+        if node is None or node.node_id != sender or sender in self._taken_earlier:
+            return  # only the node itself says where its message went; reported once
+        self._taken_earlier.add(sender)
+        self._ground(message_name(sender), node.index, CustodyEvent.TAKEN_EARLIER, msg.bits,
+                     msg.time_ms / 1000.0, holder_system_id=int(msg.holder_system_id))
+
     def _poll_nodes(self, t_s: float) -> None:
         known = {m.message_id for m in self.custody.held} | set(self.custody.settled_ids)
         for node_id in self._nodes:
-            if message_name(node_id) in known or t_s < self._next_poll_s.get(node_id, -math.inf):
+            if (message_name(node_id) in known or node_id in self._taken_earlier
+                    or t_s < self._next_poll_s.get(node_id, -math.inf)):
                 continue
             if self._in_range(self.node_pos(node_id, t_s)):
                 self._next_poll_s[node_id] = t_s + self.settings.poll_period_s
@@ -364,10 +379,14 @@ class DataReactor(Reactor):
                            payload=payload, dest_id=dest)
         self._bus.publish(radio_tx_key(self.settings.address), FRAME_CODEC.encode(frame))
 
-    def _ground(self, name: str, node_index: int, event: CustodyEvent, bits: float, t_s: float) -> None:
+    def _ground(self, name: str, node_index: int, event: CustodyEvent, bits: float, t_s: float, *,
+                holder_system_id: int | None = None) -> None:
+        """Report a custody event to the ground station; the holder is this UAV unless
+        ``holder_system_id`` names another (a node's TAKEN_EARLIER answer)."""
         self.stats.reports.append((name, event))
+        holder = self.settings.system_id if holder_system_id is None else holder_system_id
         self._report(custody_report_message(self._dialect, message_id=name, node_index=int(node_index),
-                                            holder_system_id=self.settings.system_id, event=event,
+                                            holder_system_id=holder, event=event,
                                             bits=float(bits), time_s=max(0.0, t_s)))
 
     def close(self) -> None:

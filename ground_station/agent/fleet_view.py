@@ -4,7 +4,10 @@ and the replanning events the current plan is checked against.
 Node collection: a node counts as collected (its message held by the UAV) once its UAV's
 companion reports taking custody of the message (``AMPE_CUSTODY_REPORT`` COLLECTED: the
 radio reads a node anywhere within R_con, so the UAV need not pass close to it), once a UAV
-has been within ``capture_radius_m`` of it, or once its message reached the base.
+has been within ``capture_radius_m`` of it, or once its message reached the base. Passing
+close is only a guess (the node may have been emptied already): a custody report overrules it,
+the collecting UAV's own or a node's ``TAKEN_EARLIER`` answer, passed on by the UAV that polled
+it, naming the UAV that took the message (which may be lost, the data with it).
 Delivered message ids, and the UAV that handed each to the base, come from the base's ledger.
 Node positions start at the scenario's fix at t = 0 and follow
 ``Node`` observations (the world's node reports) when they come.
@@ -118,6 +121,7 @@ class FleetView:
         self.collected_by: dict[str, str] = {}
         self.delivered: tuple[str, ...] = ()
         self.new_collections: list[tuple[str, str, float]] = []  # (node, uav, t_s) since last taken
+        self._guessed: set[str] = set()  # collected_by entries inferred from a UAV passing close
 
     # --- observations -------------------------------------------------------------------------
 
@@ -133,18 +137,29 @@ class FleetView:
             if node_id in self.collected_by:
                 continue
             if float(np.linalg.norm(pos - self.node_pos_at(node_id, state.t_s))) <= self.capture_radius_m:
-                self.collected_by[node_id] = state.uav_id
-                u.collected.append(node_id)
-                self.new_collections.append((node_id, state.uav_id, state.t_s))
+                self._record_collection(node_id, state.uav_id, state.t_s)
+                self._guessed.add(node_id)
 
     def observe_collected(self, uav_id: str, node_ids: tuple[str, ...], t_s: float) -> None:
-        """The UAV's companion reported taking custody of these nodes' messages at about ``t_s``."""
-        u = self.uavs[uav_id]
+        """A custody report: ``uav_id`` took these nodes' messages at about ``t_s`` (reported by
+        its companion, or by a node to another UAV). It overrules a guess from passing close."""
         for node_id in node_ids:
-            if node_id in self.nodes and node_id not in self.collected_by:
-                self.collected_by[node_id] = uav_id
-                u.collected.append(node_id)
-                self.new_collections.append((node_id, uav_id, t_s))
+            if node_id not in self.nodes:
+                continue
+            if node_id in self._guessed:
+                self._guessed.discard(node_id)
+                guessed_uav = self.collected_by.pop(node_id)
+                if guessed_uav == uav_id:
+                    self.collected_by[node_id] = uav_id
+                    continue
+                self.uavs[guessed_uav].collected.remove(node_id)
+            if node_id not in self.collected_by:
+                self._record_collection(node_id, uav_id, t_s)
+
+    def _record_collection(self, node_id: str, uav_id: str, t_s: float) -> None:
+        self.collected_by[node_id] = uav_id
+        self.uavs[uav_id].collected.append(node_id)
+        self.new_collections.append((node_id, uav_id, t_s))
 
     def observe_node(self, node: NodeState) -> None:
         if node.node_id in self.nodes and node.t_s >= self.nodes[node.node_id].t_s:
@@ -158,9 +173,7 @@ class FleetView:
             if node_id is None or node_id in self.collected_by or uav_id not in self.uavs:
                 continue
             u = self.uavs[uav_id]
-            self.collected_by[node_id] = uav_id
-            u.collected.append(node_id)
-            self.new_collections.append((node_id, uav_id, u.state.t_s if u.state is not None else 0.0))
+            self._record_collection(node_id, uav_id, u.state.t_s if u.state is not None else 0.0)
 
     def take_collections(self) -> list[tuple[str, str, float]]:
         out, self.new_collections = self.new_collections, []

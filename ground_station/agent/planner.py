@@ -212,6 +212,11 @@ class PlannerReactor(Reactor):
             collected = p.get("collected_nodes", ())
             if isinstance(collected, tuple) and collected:
                 self.fleet.observe_collected(state.uav_id, tuple(str(c) for c in collected), state.t_s)
+            taken_nodes, taken_by = p.get("taken_earlier_nodes", ()), p.get("taken_earlier_by", ())
+            if isinstance(taken_nodes, tuple) and isinstance(taken_by, tuple):
+                for node_id, holder in zip(taken_nodes, taken_by, strict=True):
+                    if str(holder) in self.fleet.uavs:
+                        self.fleet.observe_collected(str(holder), (str(node_id),), state.t_s)
         elif token.timeline.startswith("mission."):
             if token.params.get("result") == "success":
                 self._in_force[token.timeline.removeprefix("mission.")] = int(_f(token.params["plan_id"]))

@@ -22,7 +22,9 @@ Messages read (units are converted here, nowhere else in the agent):
 * ``AMPE_CUSTODY_REPORT`` event ``COLLECTED`` from the companion: the UAV took custody of a
   data message (read over the radio anywhere within R_con of the node, so the UAV need not
   pass close to it); the message's wire id is mapped to its node, and the nodes newly
-  collected go out in the ``State`` token's ``collected_nodes``.
+  collected go out in the ``State`` token's ``collected_nodes``; event ``TAKEN_EARLIER``: a node
+  the UAV polled said another vehicle (``holder_system_id``, mapped to its UAV by the links'
+  system ids) took its message earlier; out in ``taken_earlier_nodes`` and ``taken_earlier_by``.
 """
 
 from __future__ import annotations
@@ -81,6 +83,7 @@ class UavTelemetry:
     companion_plans: list[tuple[float, int]] = field(default_factory=list)  # (vehicle time, plan id)
     node_of_wire_id: Mapping[int, str] = field(default_factory=dict)  # data message wire id -> node id
     collected: list[str] = field(default_factory=list)  # nodes whose data the companion reported taking
+    taken_earlier: list[tuple[str, int]] = field(default_factory=list)  # (node, holder's system id)
 
     def __post_init__(self) -> None:
         self.battery_propulsion_j = self.capacity_propulsion_j
@@ -123,6 +126,10 @@ class UavTelemetry:
             if node_id is not None and node_id not in self.collected:
                 self.collected.append(node_id)
                 _log.info("%s: companion collected %s", self.uav_id, node_id)
+        elif kind == "AMPE_CUSTODY_REPORT" and msg.event == CustodyEvent.TAKEN_EARLIER:
+            node_id = self.node_of_wire_id.get(int(msg.message_id))
+            if node_id is not None and all(n != node_id for n, _h in self.taken_earlier):
+                self.taken_earlier.append((node_id, int(msg.holder_system_id)))
         elif kind == "MISSION_CURRENT":
             self.mission_seq = int(msg.seq)
             self.mission_total = int(getattr(msg, "total", 0))
@@ -185,6 +192,7 @@ class TelemetryReactor(Reactor):
             state = self.uavs[uav_id]
             reached_before = len(state.reached)
             collected_before = len(state.collected)
+            taken_earlier_before = len(state.taken_earlier)
             for msg in messages:
                 state.apply(msg, self._ltp)
                 if msg.get_type() == "GLOBAL_POSITION_INT" and state.pos_ned_m is not None:
@@ -205,8 +213,21 @@ class TelemetryReactor(Reactor):
                         t_s,
                         state.reached[reached_before:],
                         collected=state.collected[collected_before:],
+                        taken_earlier=self._holders(state.taken_earlier[taken_earlier_before:]),
                     )
                 )
+
+    def _holders(self, reports: Sequence[tuple[str, int]]) -> list[tuple[str, str]]:
+        """``(node, holder system id)`` -> ``(node, holder UAV)``; a system id no link flies is
+        dropped with a warning."""
+        uav_of = {link.target_system: uav_id for uav_id, link in self._links.items()}
+        out = []
+        for node_id, system_id in reports:
+            if system_id in uav_of:
+                out.append((node_id, uav_of[system_id]))
+            else:
+                _log.warning("node %s: taken earlier by system %d, which no link flies", node_id, system_id)
+        return out
 
 
 def state_token(
@@ -216,9 +237,11 @@ def state_token(
     reached: Sequence[int],
     *,
     collected: Sequence[str] = (),
+    taken_earlier: Sequence[tuple[str, str]] = (),
 ) -> Token:
     """The ``State`` observation of one UAV at tick time ``t_s`` (``pos_ned_m``: its latest fix;
-    ``collected``: nodes whose data the companion reported taking since the last one)."""
+    ``collected``: nodes whose data the companion reported taking since the last one;
+    ``taken_earlier``: ``(node, holder UAV)`` a node told it of since the last one)."""
     return Token(
         timeline=state_timeline(state.uav_id),
         predicate=STATE_PREDICATE,
@@ -238,6 +261,8 @@ def state_token(
             "landed": state.landed,
             "reached_seqs": tuple(float(s) for s in reached),
             "collected_nodes": tuple(collected),
+            "taken_earlier_nodes": tuple(n for n, _u in taken_earlier),
+            "taken_earlier_by": tuple(u for _n, u in taken_earlier),
             "companion_plan_id": state.companion_plans[-1][1] if state.companion_plans else -1,
         },
     )

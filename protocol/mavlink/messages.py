@@ -22,6 +22,7 @@ class CustodyEvent(IntEnum):
     HANDED_OVER = 1
     ACKNOWLEDGED = 2
     REFUSED_FULL = 3
+    TAKEN_EARLIER = 4
 
 
 class PlanMethod(IntEnum):

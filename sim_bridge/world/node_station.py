@@ -12,8 +12,11 @@ The protocol is the companion data reactor's (``companion.daemon.data``), on
   unless it waited longer than the radio's ``max_age_s`` since it began: then it is dropped and
   the next poll **restarts** it from the first bit;
 * the UAV answers ``ACKNOWLEDGED`` once it has stored the message: custody has passed and the
-  node deletes its copy (it hands over once; later polls get nothing). ``REFUSED_FULL`` leaves
-  the message with the node.
+  node deletes its copy (it hands over once). ``REFUSED_FULL`` leaves the message with the node;
+* a poll after custody passed gets ``TAKEN_EARLIER``: which UAV (its MAVLink system id, from
+  its acknowledgement) took the message and when. A UAV sent to a node another UAV emptied
+  learns where the data went, and through it the ground station, which may never have heard
+  of the hand-over (the holder's report lost, or the holder lost with it).
 
 One hand-over is on the air at a time: polls that arrive while one is under way (from the same
 UAV or another) are not answered. A hand-over that was delivered but never acknowledged (the UAV
@@ -53,7 +56,9 @@ class NodeStationStats:
     handovers: int = 0  # hand-over frames put on the air
     acks: int = 0
     refusals: int = 0
+    taken_earlier_told: int = 0  # polls answered with TAKEN_EARLIER
     handed_over_to: str | None = None  # the UAV that acknowledged custody
+    handed_over_to_system_id: int | None = None  # its MAVLink system id
     handed_over_s: float | None = None
     transfer_started_s: list[float] = field(default_factory=list)
 
@@ -127,8 +132,11 @@ class NodeStation:
 
     def _on_poll(self, uav_id: str, t_s: float) -> None:
         self.stats.polls += 1
-        if not self.holding or self._medium.queued_frames(self.node_id) > 0:
-            return  # handed over already, or a hand-over is on the air
+        if self._medium.queued_frames(self.node_id) > 0:
+            return  # a frame of this node's is on the air
+        if not self.holding:
+            self._tell_taken_earlier(uav_id, t_s)
+            return
         report = custody_report_message(
             self._dialect,
             message_id=self.message_id,
@@ -138,6 +146,30 @@ class NodeStation:
             bits=self.data_bits,
             time_s=max(0.0, t_s),
         )
+        self._offered.add(uav_id)
+        self.stats.handovers += 1
+        self.stats.transfer_started_s.append(t_s)
+        self._send(report, uav_id, t_s, data_bits=self.data_bits)
+
+    def _tell_taken_earlier(self, uav_id: str, t_s: float) -> None:
+        holder, taken_s = self.stats.handed_over_to_system_id, self.stats.handed_over_s
+        if holder is None or taken_s is None or uav_id == self.stats.handed_over_to:
+            return
+        report = custody_report_message(
+            self._dialect,
+            message_id=self.message_id,
+            node_index=self.node_index,
+            holder_system_id=holder,
+            event=CustodyEvent.TAKEN_EARLIER,
+            bits=self.data_bits,
+            time_s=max(0.0, taken_s),
+        )
+        self.stats.taken_earlier_told += 1
+        self._send(report, uav_id, t_s, data_bits=0.0)
+
+    def _send(self, report: Any, uav_id: str, t_s: float, *, data_bits: float) -> None:
+        """Put ``report`` on the air to ``uav_id``; it occupies the link for its frame plus
+        ``data_bits`` (the data message a hand-over carries)."""
         self._seq += 1
         frame = RadioFrame(
             sender_id=self.node_id,
@@ -148,16 +180,14 @@ class NodeStation:
             dest_id=uav_id,
         )
         self._mav.seq = (self._mav.seq + 1) % 256
-        self._offered.add(uav_id)
-        self.stats.handovers += 1
-        self.stats.transfer_started_s.append(t_s)
-        self._medium.submit(frame, air_bits=frame_bits(frame) + self.data_bits)
+        self._medium.submit(frame, air_bits=frame_bits(frame) + data_bits)
 
     def _on_report(self, uav_id: str, msg: Any, t_s: float) -> None:
         if msg.event == int(CustodyEvent.ACKNOWLEDGED) and self.holding and uav_id in self._offered:
             self.holding = False  # custody passed: the node's copy is gone
             self.stats.acks += 1
             self.stats.handed_over_to = uav_id
+            self.stats.handed_over_to_system_id = int(msg.get_srcSystem())
             self.stats.handed_over_s = t_s
         elif msg.event == int(CustodyEvent.REFUSED_FULL):
             self.stats.refusals += 1

@@ -1,10 +1,13 @@
 """A vehicle lost for good mid-mission: the ground station replans its nodes to the others.
 
-``ampe fly --lose-uav uav2@55`` on the fault scenario (see :mod:`tests.faults._fly_faults`):
-55 mission seconds in, uav2's link emulator and companion are killed, so the ground station
-hears nothing more of it and what its companion collected goes down with it. The station
-declares it lost after 30 s without a position fix and plans the rest of the mission for
-uav1. About 50-70 s wall.
+``ampe fly --lose-uav uav2@30`` on the fault scenario (see :mod:`tests.faults._fly_faults`):
+30 mission seconds in (the earliest runs read uav2's first node at about 25 s and its second
+past 45 s), uav2's link emulator and companion are killed, so the ground station hears nothing
+more of it and what its companion collected goes down with it. The station declares it lost
+after 30 s without a position fix and plans the rest of the mission for uav1. A node uav2 read
+just before the kill, whose custody report never got through, is learnt from the node itself:
+uav1, sent there, is told the message went to uav2 earlier (``TAKEN_EARLIER``). About 50-70 s
+wall.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ import pytest
 from tests.faults._fly_faults import AMPE, NODES, SCENARIO, adopted, brief, fly_with_faults, ledger_lines
 
 LOST_UAV = "uav2"
-LOSE_AT_S = 55.0
+LOSE_AT_S = 30.0
 
 
 @pytest.mark.sitl

@@ -54,7 +54,7 @@ from protocol.codec import Codec, RadioFrame
 from protocol.frames import LocalTangentPlane, to_lat_e7, to_lon_e7
 from protocol.keys import radio_tx_key
 from protocol.mavlink import ampe_dialect
-from protocol.mavlink.messages import CustodyEvent, custody_report_message
+from protocol.mavlink.messages import CustodyEvent, custody_report_message, data_message_id
 from protocol.mavlink.modes import PlaneMode
 from protocol.plan import UavPlan
 from protocol.trex import Agent, Reactor, Token
@@ -307,6 +307,7 @@ class Station:
         self.ack = True
         self.data_bits = 10.0e6
         self.node_index = 0
+        self.taken_by: int | None = None  # a node: the system id of the UAV that took its message
         self._seq = 0
         bus.subscribe(radio_tx_key("uav1"), self._on_frame)
 
@@ -316,9 +317,10 @@ class Station:
             sender_id=self.address, seq=self._seq, t_s=0.0, pos_ned_m=self.pos_ned_m,
             payload=bytes(report.pack(self.mav)), dest_id=dest)))
 
-    def report(self, event: CustodyEvent, name: str) -> Any:
+    def report(self, event: CustodyEvent, name: str, holder_system_id: int = 200, time_s: float = 0.0) -> Any:
         return custody_report_message(self.dialect, message_id=name, node_index=self.node_index,
-                                      holder_system_id=200, event=event, bits=self.data_bits, time_s=0.0)
+                                      holder_system_id=holder_system_id, event=event, bits=self.data_bits,
+                                      time_s=time_s)
 
     def _on_frame(self, key: str, payload: bytes) -> None:
         frame = FRAMES.decode(payload, key=key)
@@ -327,7 +329,11 @@ class Station:
         msgs = self.dialect.MAVLink(None).parse_buffer(frame.payload) or [] if frame.payload else []
         self.received.append((frame, msgs))
         if not frame.payload and self.address.startswith("n"):  # a poll: hand the node's data over
-            self.send(self.report(CustodyEvent.HANDED_OVER, message_name(self.address)))
+            if self.taken_by is None:
+                self.send(self.report(CustodyEvent.HANDED_OVER, message_name(self.address)))
+            else:
+                self.send(self.report(CustodyEvent.TAKEN_EARLIER, message_name(self.address),
+                                      holder_system_id=self.taken_by, time_s=42.0))
         for m in msgs:
             if m.get_type() == "AMPE_CUSTODY_REPORT" and m.event == CustodyEvent.HANDED_OVER and self.ack:
                 self.send(self.report(CustodyEvent.ACKNOWLEDGED, message_name(f"n{m.node_index + 1}")))
@@ -425,6 +431,27 @@ def test_custody_a_full_buffer_refuses_new_data_and_keeps_the_old(tmp_path: Path
     agent2, _mover2, data2 = data_agent(InMemoryBus(), tmp_path, 15.0e6, again)
     with agent2:
         assert [m.message_id for m in data2.custody.held] == ["msg-n1"]
+
+
+def test_a_node_another_uav_emptied_is_reported_to_the_ground_once_and_polled_no_more(tmp_path: Path) -> None:
+    """n1 answers polls with TAKEN_EARLIER (system id 7 took its message at 42 s): the ground
+    station gets one report naming holder 7 and that time, the buffer stays empty, and n1 is not
+    polled again; a TAKEN_EARLIER about n1 sent by another station is not believed."""
+    bus = InMemoryBus()
+    n1 = Station(bus, "n1", (1000.0, 0.0, -100.0))
+    n1.taken_by = 7
+    reports: list[Any] = []
+    agent, mover, data = data_agent(bus, tmp_path, 100.0e6, reports)
+    with agent:
+        mover.pos_ned_m = (950.0, 0.0, -100.0)
+        run_ticks(agent, 1)
+        n2 = Station(bus, "n2", (1000.0, 0.0, -100.0))  # in range, and claims to speak for n1
+        n2.send(n2.report(CustodyEvent.TAKEN_EARLIER, "msg-n1", holder_system_id=9))
+        run_ticks(agent, 100)  # 10 s in range: a poll every poll period if it kept polling
+    polls = [f for f, _msgs in n1.received if not f.payload]
+    assert len(polls) == 1 and data.custody.held == ()
+    (told,) = [r for r in reports if r.event == CustodyEvent.TAKEN_EARLIER]
+    assert (told.holder_system_id, told.time_ms, told.message_id) == (7, 42_000, data_message_id("msg-n1"))
 
 
 def test_plan_record_round_trip_and_frames_out_of_range_are_ignored(tmp_path: Path) -> None:

@@ -117,6 +117,80 @@ def test_custody_report_collects_a_node_the_uav_passed_outside_the_capture_radiu
     assert sorted(n.node_id for n in problem.nodes) == ["n1", "n2", "n3"]
 
 
+def test_a_node_emptied_earlier_is_put_on_the_uav_that_took_it_not_the_one_passing_close(
+    scenario: Scenario, companion_and_link: tuple[MavEndpoint, UavLink], tmp_path: Path
+) -> None:
+    """uav2's companion polled n3 and heard TAKEN_EARLIER naming system 1: the State token of
+    uav2 names uav1 (the link flying system 1) as n3's holder, and a holder no link flies is
+    dropped. uav2 passing over n3 had made the fleet view guess uav2 collected it; the report
+    overrules the guess, and n3's message is held by uav1, not uav2 (if uav1 is lost, so is it)."""
+    vehicle2, link2 = companion_and_link
+    caps = {u.id: (u.battery_propulsion_j, u.battery_transceiver_j) for u in scenario.uavs}
+    n3 = scenario.node("n3").pos_ned_at(0.0)
+    over_n3_ned_m = (n3[0], n3[1], -100.0)
+    with vehicle_and_link(tmp_path, "uav1", system_id=1, component_id=1) as (vehicle1, link1):
+        telemetry = TelemetryReactor(
+            {"uav1": link1, "uav2": link2},
+            ltp=scenario.ltp,
+            capacities_j=caps,
+            node_ids=["n1", "n2", "n3", "n4"],
+        )
+        recorder = Recorder([state_timeline("uav2")])
+        agent = Agent(
+            "gs", ManualClock(), period_s=1.0, reactors=[telemetry, recorder], deliberation_wait_s=None
+        )
+        agent.step()
+        assert vehicle2.recv_match("HEARTBEAT", 5.0) is not None and vehicle1.recv_match("HEARTBEAT", 5.0)
+        lat, lon, alt = scenario.ltp.ned_to_geodetic(over_n3_ned_m)
+        vehicle2.send(
+            vehicle2.mav.global_position_int_encode(
+                90_000, to_lat_e7(lat), to_lon_e7(lon), to_alt_mm(alt), 100_000, 1900, 0, 0, 0
+            )
+        )
+        for node, index, holder in (("n3", 2, 1), ("n2", 1, 9)):
+            vehicle2.send(
+                custody_report_message(
+                    vehicle2.dialect,
+                    message_id=f"msg-{node}",
+                    node_index=index,
+                    holder_system_id=holder,
+                    event=CustodyEvent.TAKEN_EARLIER,
+                    bits=10e6,
+                    time_s=61.5,
+                )
+            )
+        assert link2.wait_received(3, 5.0), "the ground station did not receive the three messages"
+        agent.step()
+    (token,) = recorder.seen
+    assert (token.params["taken_earlier_nodes"], token.params["taken_earlier_by"]) == (("n3",), ("uav1",))
+
+    fleet = FleetView(scenario, capture_radius_m=50.0)
+    fleet.observe_uav(
+        _fix("uav2", 90.0, over_n3_ned_m, (19.0, 0.0, 0.0), 390.0e3),
+        mode="AUTO",
+        mission_seq=3,
+        mission_state=3,
+    )
+    fleet.observe_uav(
+        _fix("uav1", 90.0, (0.0, 0.0, -100.0), (19.0, 0.0, 0.0), 390.0e3),
+        mode="AUTO",
+        mission_seq=3,
+        mission_state=3,
+    )
+    assert fleet.collected_by == {"n3": "uav2"}  # the guess
+    fleet.observe_collected("uav1", ("n3",), 90.0)
+    fleet.observe_uav(
+        _fix("uav2", 91.0, over_n3_ned_m, (19.0, 0.0, 0.0), 390.0e3),
+        mode="AUTO",
+        mission_seq=3,
+        mission_state=3,
+    )  # passing close again guesses nothing
+    assert fleet.collected_by == {"n3": "uav1"}
+    assert fleet.take_collections() == [("n3", "uav2", 90.0), ("n3", "uav1", 90.0)]
+    held = {u.uav_id: u.held_message_ids for u in fleet.fleet_state(91.0).uavs}
+    assert held == {"uav1": ("msg-n3",), "uav2": ()}
+
+
 def _fix(
     uav_id: str,
     t_s: float,

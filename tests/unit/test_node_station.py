@@ -84,7 +84,10 @@ def test_poll_in_range_gets_the_message_after_data_bits_over_c_sensor() -> None:
     assert air.station.holding  # until the UAV acknowledges
 
 
-def test_ack_passes_custody_once_and_later_polls_get_nothing() -> None:
+def test_ack_passes_custody_once_and_later_polls_learn_who_took_it() -> None:
+    """After custody passed, the holder's polls get nothing; another UAV's poll gets
+    TAKEN_EARLIER naming the holder's system id (from its acknowledgement) and the hand-over
+    time, in a frame without the data's bits on the air."""
     air = Air()
     air.send("u1")
     air.run(0.7)
@@ -95,10 +98,15 @@ def test_ack_passes_custody_once_and_later_polls_get_nothing() -> None:
     air.answer("u1", CustodyEvent.ACKNOWLEDGED)
     air.run(0.2)
     assert not air.station.holding and air.station.stats.handed_over_to == "u1"
+    acked_s = air.station.stats.handed_over_s
+    assert acked_s is not None
     air.send("u1")
     air.send("u2")
-    air.run(1.0)
-    assert len(air.got["u1"]) == 1 and air.got["u2"] == [] and air.station.stats.handovers == 1
+    air.run(0.1)  # far less than the 0.5 s the data would take
+    assert len(air.got["u1"]) == 1 and air.station.stats.handovers == 1
+    ((_t, told),) = air.handovers("u2")
+    assert told.event == int(CustodyEvent.TAKEN_EARLIER) and told.holder_system_id == 1
+    assert told.message_id == data_message_id("msg-n1") and told.time_ms == round(1000 * acked_s)
 
 
 def test_interrupted_transfer_resumes_where_it_stopped() -> None:

@@ -42,6 +42,9 @@
       <entry value="3" name="AMPE_CUSTODY_EVENT_REFUSED_FULL">
         <description>The next holder refused: its buffer is full.</description>
       </entry>
+      <entry value="4" name="AMPE_CUSTODY_EVENT_TAKEN_EARLIER">
+        <description>A sensor node's answer to a poll after its message left it: custody passed earlier to the holder named in holder_system_id, at time_ms.</description>
+      </entry>
     </enum>
   </enums>
   <messages>
