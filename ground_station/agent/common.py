@@ -22,6 +22,7 @@ from ground_station.agent.uplink import UplinkReactor
 from ground_station.agent.world import BaseStationReactor, NodeReactor
 from ground_station.ledger import DataLedger
 from ground_station.uplink import RtoSettings, UplinkSettings
+from ground_station.uplink.holding import HoldingRule
 from ground_station.uplink.link_class import compact_settings, link_class
 from protocol.bus import Bus
 from protocol.clock import Clock
@@ -38,7 +39,9 @@ class CommonAgentSettings:
     ``planner_budget_wall_s`` is the wall time one deliberation of the planner may take;
     ``planner_latency_ticks`` when its result is due. ``capture_radius_m``: a UAV this close
     to a node has collected it; ``acceptance_radius_m`` goes into every mission waypoint;
-    a UAV without a position fix for ``lost_after_s`` (mission time) is lost.
+    a UAV without a position fix for ``lost_after_s`` (mission time) is lost;
+    ``loiter_radius_m`` is the autopilots' loiter radius (``AMPE_LOIT_RAD``), which the
+    holding points of UAVs done with their missions are spaced for (:mod:`~ground_station.uplink.holding`).
     """
 
     period_s: float = 1.0
@@ -48,6 +51,7 @@ class CommonAgentSettings:
     capture_radius_m: float = 50.0
     acceptance_radius_m: float = 20.0
     lost_after_s: float = 30.0
+    loiter_radius_m: float = 80.0
     thresholds: ReplanThresholds = field(default_factory=ReplanThresholds)
     uplink: UplinkSettings = field(
         default_factory=lambda: UplinkSettings(rto=RtoSettings(initial_rtt_s=0.2, floor_s=0.05))
@@ -98,6 +102,7 @@ class CommonAgent:
         # Mission seconds per protocol (wall) second: a run faster than real time scales its links.
         time_scale = float(getattr(clock, "real_time_factor", 1.0))
         link_classes = {u.id: link_class(u.link) for u in scenario.uavs}
+        holding = HoldingRule.of(scenario, loiter_radius_m=settings.loiter_radius_m)
         self.uplinks = {
             u.id: UplinkReactor(
                 u.id,
@@ -115,6 +120,7 @@ class CommonAgent:
                 time_scale=time_scale,
                 stream_intervals_s=link_classes[u.id].stream_intervals_s,
                 lead_s=link_classes[u.id].uplink_lead_s,
+                holding=holding,
             )
             for u in scenario.uavs
         }

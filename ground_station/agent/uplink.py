@@ -5,7 +5,8 @@ When a new plan arrives, the UAV's part becomes mission items: its timed waypoin
 (:func:`protocol.mission.timed_waypoints`) less those the plan puts before the upload can
 be done (``lead_s`` from now; the plan starts where the UAV was when planning began, which
 it has left by then, and flying back there would undo the plan) or that the UAV will have
-reached by then, then
+reached by then, followed, after the base, by the UAV's holding point (``holding``, see
+:mod:`ground_station.uplink.holding`: where it circles once done, clear of the others), then
 :func:`protocol.mission.waypoints_to_mission_items`. The deliberation (on a worker thread, as
 the link is slow) makes the vehicle hold them with
 :meth:`~ground_station.uplink.MissionUplinkClient.replan` (a partial write when only a tail
@@ -58,6 +59,7 @@ from ground_station.uplink import (
     TransferReport,
     UplinkSettings,
 )
+from ground_station.uplink.holding import HoldingRule
 from protocol.clock import Clock, WallClock
 from protocol.frames import LocalTangentPlane
 from protocol.mavlink.messages import plan_summary_message, waypoint_time_messages
@@ -164,6 +166,7 @@ class UplinkReactor(Reactor):
         compact: CompactUplinkSettings | None = None,
         time_scale: float = 1.0,
         stream_intervals_s: Mapping[int, float] | None = None,
+        holding: HoldingRule | None = None,
     ) -> None:
         if compact is not None and not 1 <= max_attempts < COMPACT_IDS_PER_PLAN:
             raise ValueError(f"max_attempts: must be 1..{COMPACT_IDS_PER_PLAN - 1} on the compact path")
@@ -182,6 +185,7 @@ class UplinkReactor(Reactor):
         self._flying: tuple[str, ...] | None = None  # visits of the plan the vehicle flies
         self._collected: tuple[str, ...] = ()
         self._acceptance_radius_m = acceptance_radius_m
+        self._holding = holding
         self._now_s = clock.now_s
         self._lead_s = lead_s
         self._max_attempts = max_attempts
@@ -304,6 +308,8 @@ class UplinkReactor(Reactor):
         ahead = _still_ahead(
             timed_waypoints(uav_plan), lands_ned_m, self._vehicle_now_s(tick), self._lead_s, targets
         )
+        if self._holding is not None:
+            ahead = self._holding.extend(ahead, plan, self.uav_id)
         # Item 0 (home) is where the UAV will be when the mission lands: the simulated autopilot
         # starts a new mission at item 0 and takes it as the origin of the first leg, so a
         # distant home would pull the UAV back onto the line from home (and down to its altitude).

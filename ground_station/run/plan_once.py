@@ -1,4 +1,8 @@
-"""``ampe plan``: plan a scenario once from its initial state, print it, write it and its missions."""
+"""``ampe plan``: plan a scenario once from its initial state, print it, write it and its missions.
+
+The missions are those ``ampe fly`` would upload for the plan: each ends at the UAV's holding
+point (:mod:`ground_station.uplink.holding`) after the base.
+"""
 
 from __future__ import annotations
 
@@ -7,11 +11,13 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
+from ground_station.agent.common import CommonAgentSettings
 from ground_station.agent.planner import make_planner
 from ground_station.planning.feasibility import InfeasibleMission
 from ground_station.planning.problem import problem_from_scenario
+from ground_station.uplink.holding import HoldingRule
 from protocol.errors import InputError
-from protocol.mission import plan_to_mission_items, write_qgc_plan, write_wpl
+from protocol.mission import timed_waypoints, waypoints_to_mission_items, write_qgc_plan, write_wpl
 from protocol.plan import Plan, plan_to_json
 from protocol.scenario import load_scenario
 
@@ -40,10 +46,11 @@ def plan_once(
         table.add_column(column)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(plan_to_json(plan))
+    holding = HoldingRule.of(sc, loiter_radius_m=CommonAgentSettings().loiter_radius_m)
     for uav in sc.uavs:
         up = plan.uav(uav.id)
-        conversion = plan_to_mission_items(
-            up,
+        conversion = waypoints_to_mission_items(
+            holding.extend(timed_waypoints(up), plan, uav.id),
             sc.ltp,
             home_ned_m=(uav.start_pos_ned_m[0], uav.start_pos_ned_m[1], 0.0),
             acceptance_radius_m=2.0 * sc.planner.d_wp_m,

@@ -4,11 +4,11 @@ only show in a figure.
 Every run is ``ampe fly`` with all its processes (``ampe-sim``, one ``ampe-link`` and one
 ``ampe-companion`` per UAV, the ground station) at 10x real time, 25-45 s of wall time each.
 Every run must end with the mission complete, every node's data in the base's ledger (by
-message id: collected = delivered + still held) and no UAV below its battery reserve (the run
-summary's ``safety`` section, from the flown tracks). The summary also reports the least
-separation of each UAV pair; it is not asserted: the planners keep the anti-collision boxes
-only at their 5 s steps and only until a UAV's finish, and two UAVs ending at the base at about
-the same time can cross there (one run in about ten came within 7 m).
+message id: collected = delivered + still held), no UAV below its battery reserve and no two
+airborne UAVs ever inside each other's anti-collision box (the run summary's ``safety``
+section, from the flown tracks sampled every 0.5 s). The planners keep the boxes at their 5 s
+steps until the UAVs are home; after that each UAV circles its own holding point
+(:mod:`ground_station.uplink.holding`), clear of the others.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ def assert_thesis_run_ok(summary: dict[str, Any]) -> None:
         assert node["delivered_bits"] == node["data_bits"], (node_id, node, adopted)
     safety = summary["safety"]
     assert safety["every_uav_above_reserve"], safety["batteries"]
+    assert safety["no_pair_inside_anti_collision_box"], safety["pairs"]
     assert_custody_balanced(summary)
 
 
