@@ -3,12 +3,15 @@
 Each case is one ``ampe fly SCENARIO`` run, with every process it starts (SITL bridge, link
 emulators, companions, ground station), on this machine. The figures come from the run
 folder's ``summary.json``: simulated mission time, wall time, the fraction of the nodes' data
-delivered to the base, replans, and whether every UAV finished its mission.
+delivered to the base, replans, whether every UAV finished its mission, and its safety figures:
+the least distance between two airborne UAVs, the time any pair spent inside each other's
+anti-collision box, and the lowest battery left above the reserve (fraction of capacity).
 
 Target (issue): the 3.5-minute thesis mission flies in <= 30 s of wall time on a 2-core machine.
 
-Usage: ``python benchmarks/mission.py [--quick] [--scenario FILE ...]``. ``--quick`` flies only
-the static thesis mission. Writes ``benchmarks/results/mission.json``.
+Usage: ``python benchmarks/mission.py [--quick] [--scenario FILE ...] [--keep DIR]``. ``--quick``
+flies only the static thesis mission; ``--keep`` keeps the run folders in DIR. Writes
+``benchmarks/results/mission.json``.
 """
 
 from __future__ import annotations
@@ -51,13 +54,26 @@ def fly(scenario: Path, out_dir: Path) -> dict[str, Any]:
         "mission_complete": summary["mission_complete"],
         "replans_adopted": summary["replans_adopted"],
         "end_reason": summary["end_reason"],
+        **_safety_columns(summary["safety"]),
     })
     return row
 
 
+def _safety_columns(safety: dict[str, Any]) -> dict[str, Any]:
+    pairs = safety["pairs"].values()
+    least = [p["least_distance_m"] for p in pairs]
+    margins = [b["lowest_01"] - b["reserve_01"] for b in safety["batteries"].values()]
+    return {
+        "least_separation_m": min(least) if least else None,
+        "inside_box_s": round(sum(p["inside_anti_collision_box_s"] for p in pairs), 1),
+        "battery_above_reserve_01": round(min(margins), 3) if margins else None,
+    }
+
+
 def print_table(rows: list[dict[str, Any]]) -> None:
     keys = ("case", "wall_s", "sim_s", "real_time_ratio", "data_delivered_fraction",
-            "mission_complete", "replans_adopted", "end_reason")
+            "mission_complete", "replans_adopted", "least_separation_m", "inside_box_s",
+            "battery_above_reserve_01", "end_reason")
     print(" | ".join(keys))
     for row in rows:
         print(" | ".join(str(row.get(key, row.get("error", "-"))) for key in keys))
@@ -68,13 +84,15 @@ def main() -> None:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="fly only the static thesis mission")
     parser.add_argument("--scenario", type=Path, action="append", help="fly these scenario files instead")
+    parser.add_argument("--keep", type=Path, help="keep the run folders in this directory")
     args = parser.parse_args()
     names = QUICK if args.quick else FULL
     scenarios = args.scenario or [REPO_ROOT / "scenarios" / f"{name}.toml" for name in names]
     rows = []
     with tempfile.TemporaryDirectory(prefix="ampe-mission-bench-") as tmp:
+        runs = args.keep or Path(tmp)
         for scenario in scenarios:
-            rows.append(fly(scenario, Path(tmp) / scenario.stem))
+            rows.append(fly(scenario, runs / scenario.stem))
             print_table(rows[-1:])
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(rows, indent=2) + "\n")
