@@ -5,8 +5,11 @@
 2. Decomposition: routing candidates (exact for small problems, LNS for large), each
    grounded, then timed by the per-UAV LPs of :mod:`timing` (the thesis MILP with its
    binaries fixed around the route), re-timed in one LP with the anti-collision boxes when
-   the UAVs so timed come too close; with data flow the custody comes from the greedy
-   ferry schedule when it satisfies 5.34-5.43, else from the corridor MILP with data flow.
+   the UAVs so timed come too close; with the time left, the best LP-timed routings are
+   then re-timed with single-UAV MILPs (speed sectors free, visit steps chosen by the
+   relaxed LP bound, :func:`~ground_station.planning.timing.time_routing_exact`); with data
+   flow the custody comes from the greedy ferry schedule when it satisfies 5.34-5.43, else
+   from the corridor MILP with data flow.
 3. For small problems, when the time limit leaves room for it, the enumeration of
    :mod:`optimality`: a proven lower bound by decomposition and the best plan it meets.
 4. The monolithic MILP, warm-started with the best plan, runs for the rest of the time
@@ -29,7 +32,13 @@ from ground_station.planning.optimality import BoundNotApplicable, decomposition
 from ground_station.planning.problem import PlanningProblem
 from ground_station.planning.routing import Routing, exact_applicable, exact_candidates, heuristic_routing
 from ground_station.planning.schedule import Schedule, objective_terms, schedule_to_plan
-from ground_station.planning.timing import TimingCache, time_jointly, time_routing
+from ground_station.planning.timing import (
+    ExactCache,
+    TimingCache,
+    time_jointly,
+    time_routing,
+    time_routing_exact,
+)
 from ground_station.planning.validate import validate_plan
 from protocol.plan import Plan
 
@@ -37,6 +46,7 @@ MONOLITHIC_MAX_BINARIES = 20000
 MONOLITHIC_S_PER_BINARY = 2e-4  # seconds of the time limit needed per binary before the stage is worth it
 ENUMERATION_S_PER_LEAF = 0.02  # seconds per leaf LP of the decomposition bound (measured: 14-23 ms)
 ENUMERATION_MILP_SHARE = 0.1  # share of the time limit left to the monolithic MILP after the enumeration
+EXACT_COMBINATIONS = 6  # per routing, how many of its exactly timed combinations are checked, best first
 
 
 def _estimated_binaries(problem: PlanningProblem) -> int:
@@ -63,6 +73,7 @@ class CombinedPlanner:
         threads: int = 1,
         corridor_s: float = 3.0,
         decomposition_share: float = 0.7,
+        exact_leaf_s: float = 2.0,
     ) -> None:
         self._routes = routes
         self._lns_share = lns_share
@@ -70,6 +81,7 @@ class CombinedPlanner:
         self._threads = threads
         self._corridor_s = corridor_s
         self._decomposition_share = decomposition_share
+        self._leaf_s = exact_leaf_s
         self._fast = FastPlanner()
         self.goals: Routing | None = None
         self.rejected_goals: tuple[str, ...] = ()
@@ -125,6 +137,8 @@ class CombinedPlanner:
             candidates.append(heuristic_routing(problem, time_budget_s=budget, initial=routing))
         seen: set[tuple[tuple[str, tuple[str, ...]], ...]] = set()
         cache: TimingCache = {}
+        # the LP timings of every candidate first; the exact timings of the best of them next
+        lp_timed: list[tuple[float, Schedule]] = []
         for cand in candidates:
             key = tuple(sorted(cand.items()))
             if key in seen or time.perf_counter() >= deadline or (stop is not None and stop.is_set()):
@@ -137,6 +151,8 @@ class CombinedPlanner:
             if g_valid:
                 offer(g)
             timed = time_routing(problem, g, cache=cache, deadline=deadline - 0.05)
+            if timed is not None:
+                lp_timed.append((float(sum(objective_terms(problem, timed).values())), timed))
             if timed is not None and not self._valid(problem, timed):
                 # the UAVs timed one by one come too close: one LP with the anti-collision boxes
                 timed = time_jointly(problem, timed)
@@ -147,6 +163,7 @@ class CombinedPlanner:
                 got = self._corridor(problem, g, deadline)
                 if got is not None:
                     offer(got)
+        self._time_exactly(problem, lp_timed, deadline, stop, offer)
         sched = best[0][1]
         self.goals = sched.routing()
         bound = objective_lower_bound(problem)
@@ -178,6 +195,28 @@ class CombinedPlanner:
         return schedule_to_plan(
             problem, sched, method=self.method, plan_id=count[0] + 1, gap=gap, solve_time_s=elapsed()
         )
+
+    def _time_exactly(
+        self,
+        problem: PlanningProblem,
+        lp_timed: list[tuple[float, Schedule]],
+        deadline: float,
+        stop: threading.Event | None,
+        offer: Callable[[Schedule], bool],
+    ) -> None:
+        """The LP-timed routings, best first, re-timed with the exact single-UAV timings
+        (sectors free) until ``deadline``: the first valid combination of each is offered
+        (re-timed in one LP with the anti-collision boxes when its UAVs come too close)."""
+        cache: ExactCache = {}
+        for _total, timed in sorted(lp_timed, key=lambda e: e[0]):
+            if time.perf_counter() >= deadline or (stop is not None and stop.is_set()):
+                return
+            combos = time_routing_exact(problem, timed, deadline, cache=cache, leaf_time_s=self._leaf_s)
+            for got in combos[:EXACT_COMBINATIONS]:
+                joint = got if self._valid(problem, got) else time_jointly(problem, got)
+                if joint is not None and self._valid(problem, joint):
+                    offer(joint)
+                    break
 
     def _valid(self, problem: PlanningProblem, sched: Schedule) -> bool:
         return not validate_plan(schedule_to_plan(problem, sched, method=self.method), problem)

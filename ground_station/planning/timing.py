@@ -386,7 +386,6 @@ def time_routing(
     UAVs not reached by ``deadline`` (a ``time.perf_counter()`` value) keep their grounded
     path, which is valid on its own.
     """
-    gamma = problem.params.gamma_finish
     per_uav: dict[str, dict[int, TimedUav]] = {}
     for u in ref.uavs:
         if any(t == BASE for s, t in u.visits if s != u.finish_step):
@@ -403,6 +402,14 @@ def time_routing(
         if options is None:
             return None
         per_uav[u.uav_id] = options
+    return _fleet_pick(problem, ref, per_uav)
+
+
+def _fleet_pick(
+    problem: PlanningProblem, ref: Schedule, per_uav: dict[str, dict[int, TimedUav]]
+) -> Schedule | None:
+    """The per-UAV options that minimise ``gamma * max finish + sum acceleration``."""
+    gamma = problem.params.gamma_finish
     best_total = math.inf
     best_pick: dict[str, TimedUav] | None = None
     finishes = sorted({f for opts in per_uav.values() for f in opts})
@@ -425,12 +432,185 @@ def time_routing(
     return Schedule(uavs=uavs, transfers=deliveries_after(problem, uavs))
 
 
+SEARCH_STEPS = 6  # how far from its LP timing a visit step of the exact timing may move
+EXACT_FINISHES = 2  # how far from its LP timing's finish step the exact timing searches a UAV's
+EXACT_MIN_GAP = 0.02  # a leaf is solved exactly only when its bound is this share below the LP path
+
+
+LeafBounds = dict[tuple[tuple[int, ...], int], float]  # (visit steps, finish step) -> relaxed LP bound
+
+
+def _bound_descent(model: UavTimingModel, steps: tuple[int, ...], finish: int, bounds: LeafBounds) -> None:
+    """From ``steps``, +-1 moves of one visit step while the relaxed LP bound decreases; every
+    leaf evaluated lands in ``bounds`` (visit steps, finish) -> bound."""
+
+    def bound(cand: tuple[int, ...]) -> float:
+        key = (cand, finish)
+        if key not in bounds:
+            got = model.evaluate_bound(cand, finish)
+            bounds[key] = math.inf if got is None else got[0]
+        return bounds[key]
+
+    cur, cur_b = steps, bound(steps)
+    improved = True
+    while improved and math.isfinite(cur_b):
+        improved = False
+        for k, d in itertools.product(range(len(cur)), (-1, 1)):
+            cand = tuple(s + d if j == k else s for j, s in enumerate(cur))
+            ordered = all(a <= b for a, b in itertools.pairwise(cand))
+            if not ordered or (cand and not 1 <= cand[0] <= cand[-1] <= finish):
+                continue
+            if bound(cand) < cur_b - 1e-6:
+                cur, cur_b = cand, bound(cand)
+                improved = True
+                break
+
+
+@dataclass
+class _ExactSearch:
+    """One UAV's leaves (visit steps, finish) near its LP timing, with their relaxed bounds."""
+
+    model: UavTimingModel
+    own: TimedUav
+    bounds: LeafBounds
+
+
+def _exact_finishes(u: UavSchedule, cap: int) -> range:
+    """The finish steps searched for a UAV: up to ``EXACT_FINISHES`` earlier when it sets the
+    fleet's finish step ``cap``, else within ``EXACT_FINISHES`` of its own but before ``cap``
+    (two UAVs cannot reach the base at the same step: the step they get home counts)."""
+    if u.finish_step >= cap:
+        return range(cap, max(1, cap - EXACT_FINISHES) - 1, -1)
+    return range(min(cap - 1, u.finish_step + EXACT_FINISHES), max(1, u.finish_step - EXACT_FINISHES) - 1, -1)
+
+
+def _exact_search(problem: PlanningProblem, u: UavSchedule, cap: int, deadline: float) -> _ExactSearch:
+    """The relaxed LP bound (sectors free, continuous) descended from ``u``'s visit steps for
+    each finish step of :func:`_exact_finishes` (visit steps within ``SEARCH_STEPS``)."""
+    steps = tuple(s for s, t in u.visits if t != BASE)
+    model = UavTimingModel(
+        problem,
+        u.uav_id,
+        u.node_order,
+        steps,
+        u.finish_step,
+        slack_steps=SEARCH_STEPS,
+        later_steps=max(0, max(_exact_finishes(u, cap)) - u.finish_step),
+    )
+    bounds: LeafBounds = {}
+    for finish in _exact_finishes(u, cap):
+        if time.perf_counter() >= deadline:
+            break
+        _bound_descent(model, tuple(min(s, finish) for s in steps), finish, bounds)
+    return _ExactSearch(model=model, own=_as_timed(problem, u), bounds=bounds)
+
+
+def _promising_leaves(search: _ExactSearch) -> list[tuple[float, tuple[int, ...], int]]:
+    """Per finish step its leaf of least bound, when that bound leaves room for a path more
+    than ``EXACT_MIN_GAP`` cheaper than the LP one: (room, visit steps, finish)."""
+    best: dict[int, tuple[float, tuple[int, ...]]] = {}
+    for (cand, finish), b in search.bounds.items():
+        if math.isfinite(b) and (finish not in best or b < best[finish][0]):
+            best[finish] = (b, cand)
+    limit = (1.0 - EXACT_MIN_GAP) * search.own.acceleration
+    return [(search.own.acceleration - b, cand, f) for f, (b, cand) in best.items() if b < limit]
+
+
+ExactCache = dict[tuple[str, tuple[str, ...], int, int], dict[int, TimedUav]]  # (UAV, order, cap, finish)
+
+
+def time_routing_exact(
+    problem: PlanningProblem,
+    timed: Schedule,
+    deadline: float,
+    *,
+    cache: ExactCache | None = None,
+    leaf_time_s: float = 3.0,
+) -> list[Schedule]:
+    """A routing's LP timing (:func:`time_routing`) improved with exact single-UAV timings.
+
+    The LP timing fixes each step's speed sector by rounding a velocity; where a leg has spare
+    time (the UAV must turn to waste distance, never below v_min) that rounding is far from
+    the best sectors (measured 10-40 % on the thesis mission) and leads the visit-step search
+    astray. Here the relaxed LP bound guides the visit steps instead (a descent per finish
+    step near the UAV's own, :func:`_exact_search`), and the leaves whose bound
+    leaves the most room below the LP path are solved as single-UAV MILPs (sectors integer,
+    each at most ``leaf_time_s``, until ``deadline``, a perf_counter value).
+
+    Returns every combination of the UAVs' options (LP path and exact ones) better than
+    ``timed``, best first. The UAVs are timed alone: the caller checks anti-collision (two
+    UAVs home at the same step may meet there). ``cache`` shares a UAV's exact timings
+    between routings that give it the same route.
+    """
+    cap = max(u.finish_step for u in timed.uavs)
+    if any(t == BASE for u in timed.uavs for s, t in u.visits if s != u.finish_step):
+        return []  # mid-mission delivery passes: left to the corridor MILP
+    per_uav: dict[str, dict[int, TimedUav]] = {}
+    searches: dict[str, _ExactSearch] = {}
+    for u in timed.uavs:
+        key = (u.uav_id, u.node_order, cap, u.finish_step)
+        own = _as_timed(problem, u)
+        per_uav[u.uav_id] = {own.finish_step: own}
+        if cache is not None and key in cache:
+            _merge_options(per_uav[u.uav_id], cache[key])
+        elif time.perf_counter() < deadline:
+            searches[u.uav_id] = _exact_search(problem, u, cap, deadline)
+    # the leaves with the most room first, whichever UAV they belong to
+    todo = sorted(
+        ((room, uid, cand, f) for uid, srch in searches.items() for room, cand, f in _promising_leaves(srch)),
+        key=lambda e: -e[0],
+    )
+    found: dict[str, dict[int, TimedUav]] = {uid: {} for uid in searches}
+    complete = True
+    for _room, uid, cand, finish in todo:
+        remaining = deadline - time.perf_counter()
+        if remaining <= 0.05:
+            complete = False
+            break
+        got = searches[uid].model.solve_exact(cand, finish, min(leaf_time_s, remaining))
+        if got is not None and got[1] is not None:
+            _merge_options(found[uid], {finish: got[1]})
+    for uid, opts in found.items():
+        _merge_options(per_uav[uid], opts)
+        if cache is not None and complete:
+            u = timed.uav(uid)
+            cache[(uid, u.node_order, cap, u.finish_step)] = opts
+    return _better_combinations(problem, timed, per_uav)
+
+
+def _merge_options(into: dict[int, TimedUav], new: dict[int, TimedUav]) -> None:
+    """Keep per finish step the cheaper path."""
+    for f, t in new.items():
+        if f not in into or t.acceleration < into[f].acceleration:
+            into[f] = t
+
+
+def _better_combinations(
+    problem: PlanningProblem, timed: Schedule, per_uav: dict[str, dict[int, TimedUav]]
+) -> list[Schedule]:
+    """Every combination of the per-UAV options cheaper than ``timed``, best first."""
+    old = float(sum(objective_terms(problem, timed).values()))
+    picks = []
+    for combo in itertools.product(*(per_uav[u.uav_id].values() for u in timed.uavs)):
+        finish = max(t.finish_step for t in combo)
+        total = problem.params.gamma_finish * finish + sum(t.acceleration for t in combo)
+        if total < old - 1e-6:
+            picks.append((total, combo))
+    picks.sort(key=lambda p: p[0])
+    out = []
+    for _total, combo in picks:
+        uavs = tuple(t.schedule for t in combo)
+        out.append(Schedule(uavs=uavs, transfers=deliveries_after(problem, uavs)))
+    return out
+
+
 def time_jointly(problem: PlanningProblem, timed: Schedule) -> Schedule | None:
     """The fleet's paths re-timed in one LP with the MILP's anti-collision boxes (5.21-5.24).
 
     Every binary of the thesis MILP is fixed from ``timed`` (independently timed UAVs, which
     may come too close): visit and home steps, each step's speed sector, and per UAV pair and
-    step before either is home the separating axis and side — the one with the most room in
+    step up to the first of the two reaching home (that step counts, as in the MILP and the
+    validator) the separating axis and side — the one with the most room in
     ``timed``, so a pair that is too close is pushed apart along it. What is left is an LP
     over all UAVs' positions and velocities: the least-acceleration separated paths for these
     routes and sides, or None when they cannot be separated so.
@@ -442,7 +622,7 @@ def time_jointly(problem: PlanningProblem, timed: Schedule) -> Schedule | None:
     sides = {
         key: side
         for key, side in (ref.collision_sides or {}).items()
-        if key[2] < min(finish[key[0]], finish[key[1]])
+        if key[2] <= min(finish[key[0]], finish[key[1]])
     }
     corridor = replace(ref, con_steps=None, collision_sides=sides, finish_lo=finish)
     model = MilpModel(problem, parts=MilpParts(data_flow=False), corridor=corridor)

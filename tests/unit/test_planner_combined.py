@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -21,7 +22,7 @@ from ground_station.planning import (
 )
 from ground_station.planning.fast import ground
 from ground_station.planning.schedule import Schedule, objective_terms, schedule_to_plan
-from ground_station.planning.timing import time_jointly, time_routing
+from ground_station.planning.timing import time_jointly, time_routing, time_routing_exact
 from protocol.plan import Plan
 from tests.unit._planner_cases import tiny_case, tiny_two_uav_case
 
@@ -140,3 +141,27 @@ def test_joint_timing_separates_crossing_routes_timed_one_by_one() -> None:
     # separation costs acceleration: never cheaper than the unconstrained timing
     total = sum(objective_terms(problem, joint).values())
     assert total >= sum(objective_terms(problem, alone).values()) - 1e-6
+
+
+def test_exact_timing_of_a_fixed_route_meets_the_milp_optimum() -> None:
+    # a node close enough that the UAV has spare time: it must turn to waste distance, which
+    # the LP timing's speed sectors (rounded from a velocity) get wrong; the exact timing
+    # frees the sectors. One UAV, one node: the route is fixed, so the thesis MILP's optimum
+    # is the route-restricted one.
+    problem = tiny_case(node_north_m=150.0, horizon_steps=6)
+    grounded = ground(problem, {"u1": ("n1",)})
+    assert isinstance(grounded, Schedule)
+    lp_timed = time_routing(problem, grounded)
+    assert lp_timed is not None
+    optimum = MilpPlanner(mip_rel_gap=0.0).plan(problem, time_limit_s=20.0)
+    assert optimum.gap is not None and optimum.gap <= 1e-6
+    lp_total = sum(objective_terms(problem, lp_timed).values())
+    assert lp_total > optimum.objective_total * 1.05  # the premise: the LP timing is off
+    better = time_routing_exact(problem, lp_timed, deadline=math.inf)
+    assert better
+    assert sum(objective_terms(problem, better[0]).values()) == pytest.approx(
+        optimum.objective_total, rel=1e-6
+    )
+    for s in better:  # every combination offered is a valid plan, better than the LP timing
+        assert validate_plan(schedule_to_plan(problem, s, method="t"), problem) == []
+        assert sum(objective_terms(problem, s).values()) < lp_total
