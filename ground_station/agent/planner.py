@@ -41,7 +41,7 @@ from ground_station.planning.combined import CombinedPlanner
 from ground_station.planning.fast import FastPlanner
 from ground_station.planning.feasibility import InfeasibleMission
 from ground_station.planning.milp import MilpPlanner, NoPlanFound
-from ground_station.planning.problem import PlanningProblem, problem_from_scenario, with_fleet_state
+from ground_station.planning.problem import NodeSpec, PlanningProblem, problem_from_scenario, with_fleet_state
 from protocol.errors import InputError
 from protocol.fleet import FleetState, NodeState, UavState
 from protocol.plan import Plan, plan_from_json, plan_to_json
@@ -307,7 +307,10 @@ class PlannerReactor(Reactor):
         """Plan; when the planner proves the mission infeasible within the horizon, plan again
         on a longer one (up to ``max_horizon_factor``); because of one UAV (its battery) or one
         node (out of reach), plan again without it: the UAV is retired (sent home), the node
-        abandoned, and the rest of the fleet takes the rest of the mission (thesis 9.1)."""
+        abandoned, and the rest of the fleet takes the rest of the mission (thesis 9.1). When
+        the UAV is the last one, its costliest node is abandoned instead (:func:`costliest_node`),
+        one at a time: it flies what it can and comes home above its reserve rather than keep a
+        plan it cannot finish."""
         t0 = time.perf_counter()
         problem: PlanningProblem = snapshot.problem
         max_steps = math.floor(self._settings.max_horizon_factor * problem.params.horizon_steps)
@@ -337,6 +340,12 @@ class PlannerReactor(Reactor):
                     retired.append(exc.uav_id)
                     problem = dataclasses.replace(
                         problem, uavs=tuple(u for u in problem.uavs if u.uav_id != exc.uav_id)
+                    )
+                elif exc.uav_id in uav_ids and node_ids:
+                    dropped = costliest_node(problem, exc.uav_id)
+                    abandoned.append(dropped)
+                    problem = dataclasses.replace(
+                        problem, nodes=tuple(n for n in problem.nodes if n.node_id != dropped)
                     )
                 else:
                     return _Outcome(
@@ -461,6 +470,19 @@ def worth_adopting(
     if retime and _routes(new, collected, ordered=True) == _routes(current, collected, ordered=True):
         return True
     return gain_s > improvement_s
+
+
+def costliest_node(problem: PlanningProblem, uav_id: str) -> str:
+    """The node of ``problem`` that costs ``uav_id`` the most to fly: the longest way from
+    where the UAV is to the node (where it is now) and on to the base."""
+    uav = next(u for u in problem.uavs if u.uav_id == uav_id)
+    here, base = np.asarray(uav.pos_ned_m), np.asarray(problem.base_pos_ned_m)
+
+    def way_m(node: NodeSpec) -> float:
+        at = np.asarray(node.pos_at(problem.t0_s))
+        return float(np.linalg.norm(at - here) + np.linalg.norm(base - at))
+
+    return max(problem.nodes, key=way_m).node_id
 
 
 def _routes(plan: Plan, collected: frozenset[str], *, ordered: bool) -> dict[str, object]:

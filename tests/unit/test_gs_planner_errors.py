@@ -64,3 +64,24 @@ def test_a_mission_longer_than_the_horizon_is_planned_on_a_longer_one(factor: fl
         assert plan.makespan_s > 25 * scenario.planner.dt_s
     else:
         assert record.abandoned
+
+
+def test_the_last_uav_short_of_battery_leaves_its_costliest_nodes_and_comes_home_above_reserve() -> None:
+    """uav1 alone with a 40 kJ battery cannot fly all four thesis nodes (the route needs about
+    50 kJ above its 8 kJ reserve): nobody is left to retire it for, so the reactor abandons the
+    nodes with the longest way out and home, one at a time (n2, then n1), and the plan it adopts
+    flies the other two and ends above the reserve."""
+    base = load_scenario(SCENARIO)
+    uav = base.uavs[0].model_copy(update={"battery_propulsion_j": 40.0e3})
+    scenario = base.model_copy(update={"uavs": (uav,)})
+    agent, feeder, planner, recorder = planner_agent(
+        scenario, PlannerSettings(method="fast", replan_period_s=3.0, budget_wall_s=0.5, latency_ticks=1)
+    )
+    feeder.queue.append(state_at(scenario, uav.id, uav.start_pos_ned_m, 0.0))
+    for _ in range(3):
+        agent.step()
+    record = planner.records[0]
+    assert record.adopted and record.abandoned == ("n2", "n1") and "battery (UAV uav1)" in record.error
+    (flown,) = plan_of(recorder.seen[0]).uavs
+    assert sorted(flown.visits) == ["n3", "n4"]
+    assert flown.battery_propulsion_j[-1] >= uav.battery_reserve_01 * uav.battery_propulsion_j
