@@ -117,7 +117,6 @@ class HoldingRule:
         north, east = nodes[-1][:2] if nodes else up.path[0].pos_ned_m[:2]
         return math.atan2(east - self.base_ned_m[1], north - self.base_ned_m[0])
 
-
     def extend(self, waypoints: Sequence[TimedWaypoint], plan: Plan, uav_id: str) -> list[TimedWaypoint]:
         """``waypoints`` of ``uav_id`` in ``plan``, ending at the base, followed by the leg to its
         holding point, flown at the last leg's speed; the stay at the base goes (the UAV waits
