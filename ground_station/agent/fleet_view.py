@@ -148,11 +148,10 @@ class FleetView:
                 continue
             if node_id in self._guessed:
                 self._guessed.discard(node_id)
-                guessed_uav = self.collected_by.pop(node_id)
-                if guessed_uav == uav_id:
-                    self.collected_by[node_id] = uav_id
-                    continue
-                self.uavs[guessed_uav].collected.remove(node_id)
+                guessed_uav = self.collected_by[node_id]
+                if guessed_uav != uav_id:
+                    del self.collected_by[node_id]
+                    self.uavs[guessed_uav].collected.remove(node_id)
             if node_id not in self.collected_by:
                 self._record_collection(node_id, uav_id, t_s)
 

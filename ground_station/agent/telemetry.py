@@ -179,6 +179,7 @@ class TelemetryReactor(Reactor):
             for u in links
         }
         self.history: dict[str, list[TrackPoint]] = {u: [] for u in links}
+        self._uav_of_system = {link.target_system: uav_id for uav_id, link in self._links.items()}
 
     def synchronize(self, tick: int) -> None:
         t_s = self.time_of(tick)
@@ -220,11 +221,10 @@ class TelemetryReactor(Reactor):
     def _holders(self, reports: Sequence[tuple[str, int]]) -> list[tuple[str, str]]:
         """``(node, holder system id)`` -> ``(node, holder UAV)``; a system id no link flies is
         dropped with a warning."""
-        uav_of = {link.target_system: uav_id for uav_id, link in self._links.items()}
         out = []
         for node_id, system_id in reports:
-            if system_id in uav_of:
-                out.append((node_id, uav_of[system_id]))
+            if system_id in self._uav_of_system:
+                out.append((node_id, self._uav_of_system[system_id]))
             else:
                 _log.warning("node %s: taken earlier by system %d, which no link flies", node_id, system_id)
         return out

@@ -153,11 +153,9 @@ class CombinedPlanner:
             timed = time_routing(problem, g, cache=cache, deadline=deadline - 0.05)
             if timed is not None:
                 lp_timed.append((float(sum(objective_terms(problem, timed).values())), timed))
-            if timed is not None and not self._valid(problem, timed):
-                # the UAVs timed one by one come too close: one LP with the anti-collision boxes
-                timed = time_jointly(problem, timed)
-            if timed is not None and self._valid(problem, timed):
-                offer(timed)
+            separated = self._separated(problem, timed) if timed is not None else None
+            if separated is not None:
+                offer(separated)
             elif g_valid and time.perf_counter() < deadline:
                 # data flow (or separation) not met by the timing LPs: the corridor MILP
                 got = self._corridor(problem, g, deadline)
@@ -213,10 +211,18 @@ class CombinedPlanner:
                 return
             combos = time_routing_exact(problem, timed, deadline, cache=cache, leaf_time_s=self._leaf_s)
             for got in combos[:EXACT_COMBINATIONS]:
-                joint = got if self._valid(problem, got) else time_jointly(problem, got)
-                if joint is not None and self._valid(problem, joint):
-                    offer(joint)
+                separated = self._separated(problem, got)
+                if separated is not None:
+                    offer(separated)
                     break
+
+    def _separated(self, problem: PlanningProblem, sched: Schedule) -> Schedule | None:
+        """``sched`` when valid; else, its UAVs (timed one by one) having come too close, the
+        one LP re-timing with the anti-collision boxes when that is valid; else None."""
+        if self._valid(problem, sched):
+            return sched
+        joint = time_jointly(problem, sched)
+        return joint if joint is not None and self._valid(problem, joint) else None
 
     def _valid(self, problem: PlanningProblem, sched: Schedule) -> bool:
         return not validate_plan(schedule_to_plan(problem, sched, method=self.method), problem)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
 
 import highspy
@@ -409,7 +410,6 @@ def _fleet_pick(
     problem: PlanningProblem, ref: Schedule, per_uav: dict[str, dict[int, TimedUav]]
 ) -> Schedule | None:
     """The per-UAV options that minimise ``gamma * max finish + sum acceleration``."""
-    gamma = problem.params.gamma_finish
     best_total = math.inf
     best_pick: dict[str, TimedUav] | None = None
     finishes = sorted({f for opts in per_uav.values() for f in opts})
@@ -421,14 +421,24 @@ def _fleet_pick(
                 break
             pick[uid] = min(ok, key=lambda t: t.acceleration)
         else:
-            total = gamma * max(t.finish_step for t in pick.values()) + sum(
-                t.acceleration for t in pick.values()
-            )
+            total = _fleet_cost(problem, pick.values())
             if total < best_total - 1e-9:
                 best_total, best_pick = total, pick
     if best_pick is None:
         return None
-    uavs = tuple(best_pick[u.uav_id].schedule for u in ref.uavs)
+    return _fleet_schedule(problem, [best_pick[u.uav_id] for u in ref.uavs])
+
+
+def _fleet_cost(problem: PlanningProblem, paths: Iterable[TimedUav]) -> float:
+    """``gamma * max finish + sum acceleration`` of one path per UAV."""
+    chosen = list(paths)
+    return problem.params.gamma_finish * max(t.finish_step for t in chosen) + sum(
+        t.acceleration for t in chosen
+    )
+
+
+def _fleet_schedule(problem: PlanningProblem, paths: Sequence[TimedUav]) -> Schedule:
+    uavs = tuple(t.schedule for t in paths)
     return Schedule(uavs=uavs, transfers=deliveries_after(problem, uavs))
 
 
@@ -592,16 +602,11 @@ def _better_combinations(
     old = float(sum(objective_terms(problem, timed).values()))
     picks = []
     for combo in itertools.product(*(per_uav[u.uav_id].values() for u in timed.uavs)):
-        finish = max(t.finish_step for t in combo)
-        total = problem.params.gamma_finish * finish + sum(t.acceleration for t in combo)
+        total = _fleet_cost(problem, combo)
         if total < old - 1e-6:
             picks.append((total, combo))
     picks.sort(key=lambda p: p[0])
-    out = []
-    for _total, combo in picks:
-        uavs = tuple(t.schedule for t in combo)
-        out.append(Schedule(uavs=uavs, transfers=deliveries_after(problem, uavs)))
-    return out
+    return [_fleet_schedule(problem, combo) for _total, combo in picks]
 
 
 def time_jointly(problem: PlanningProblem, timed: Schedule) -> Schedule | None:
