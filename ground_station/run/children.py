@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import selectors
 import signal
@@ -20,6 +21,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
+_log = logging.getLogger(__name__)
+
 
 class ChildError(RuntimeError):
     """A child did not start (exited, or said nothing in time); the message carries its stderr."""
@@ -28,10 +31,13 @@ class ChildError(RuntimeError):
 class Child:
     """One started program with its stdout JSON events; stderr goes to ``log_path``."""
 
-    def __init__(self, name: str, argv: Sequence[str], *, log_path: Path, ready_timeout_s: float) -> None:
+    def __init__(
+        self, name: str, argv: Sequence[str], *, log_path: Path, ready_timeout_s: float, stop_timeout_s: float
+    ) -> None:
         self.name = name
         self.argv = tuple(argv)
         self.log_path = log_path
+        self.stop_timeout_s = stop_timeout_s  # SIGTERM to SIGKILL: time to print its last events
         log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log: TextIO = open(log_path, "w")  # noqa: SIM115 - the child's stderr for its lifetime
         self.proc = subprocess.Popen(
@@ -74,11 +80,11 @@ class Child:
     def running(self) -> bool:
         return self.proc.poll() is None
 
-    def stop(self, timeout_s: float = 5.0) -> list[dict[str, Any]]:
+    def stop(self) -> list[dict[str, Any]]:
         """SIGTERM the group, wait, SIGKILL if needed; returns the JSON events printed after ready."""
         if self.proc.poll() is None:
             _signal_group(self.proc.pid, signal.SIGTERM)
-        return self._reap(timeout_s)
+        return self._reap(self.stop_timeout_s)
 
     def kill(self, timeout_s: float = 5.0) -> list[dict[str, Any]]:
         """SIGKILL the group at once (a crash: nothing is shut down in order) and reap it."""
@@ -92,6 +98,7 @@ class Child:
         try:
             out, _ = self.proc.communicate(timeout=timeout_s)
         except subprocess.TimeoutExpired:
+            _log.warning("%s: still running %.0f s after SIGTERM: killed", self.name, timeout_s)
             _signal_group(self.proc.pid, signal.SIGKILL)
             out, _ = self.proc.communicate(timeout=timeout_s)
         # The group may hold grandchildren; the leader's exit does not end them.
@@ -124,9 +131,17 @@ class ChildGroup:
         self.children: list[Child] = []
 
     def start(
-        self, name: str, argv: Sequence[str], *, log_path: Path, ready_timeout_s: float = 30.0
+        self,
+        name: str,
+        argv: Sequence[str],
+        *,
+        log_path: Path,
+        ready_timeout_s: float = 30.0,
+        stop_timeout_s: float = 5.0,
     ) -> Child:
-        child = Child(name, argv, log_path=log_path, ready_timeout_s=ready_timeout_s)
+        child = Child(
+            name, argv, log_path=log_path, ready_timeout_s=ready_timeout_s, stop_timeout_s=stop_timeout_s
+        )
         self.children.append(child)
         return child
 

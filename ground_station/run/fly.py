@@ -68,7 +68,7 @@ from ground_station.run.children import Child, ChildError, ChildGroup
 from ground_station.run.clock import ScaledWallClock
 from ground_station.run.custody import node_custody_from_events
 from ground_station.run.link_control import LinkControlError, link_stats, scale_to_mission_time
-from ground_station.run.ports import free_tcp_port, free_udp_blocks
+from ground_station.run.ports import HeldUdpBlocks, free_tcp_port
 from ground_station.run.station import Recovery, Station, StationError, StationWiring
 from ground_station.run.station_process import MODULE as STATION_MODULE
 from ground_station.run.station_process import StationProcessConfig, write_config
@@ -82,6 +82,9 @@ _log = logging.getLogger(__name__)
 VEHICLE_SIGNING_LINK_ID = 1
 SIM_SYSID_BASE = 1
 SIM_PORT_STRIDE = 10  # ampe-sim's per-vehicle port offset
+# SIGTERM to SIGKILL for ampe-sim: its last event carries the nodes' custody, the run's witness
+# of what each node handed over, so it gets longer than the others to finish its step and say it.
+SIM_STOP_TIMEOUT_S = 20.0
 COMPANION_PROGRAM = "ampe-companion"
 """The per-UAV companion daemon (:mod:`companion.cli`)."""
 STATION_PROCESS_START_S = 30.0
@@ -249,12 +252,14 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
     clock: ScaledWallClock | None = None
     wall0 = time.monotonic()
     previous_sigterm = signal.signal(signal.SIGTERM, _raise_interrupt)
+    # ampe-sim's ports, held until it starts (the link emulators start first and bind port 0).
+    vehicle_ports = HeldUdpBlocks(2, len(scenario.uavs), SIM_PORT_STRIDE)
     try:
         seed = scenario.scenario.seed if settings.seed is None else settings.seed
         rtf = settings.real_time_factor
         # Everything the vehicles talk to is up before the simulator starts, so no mission time
         # passes while the ground station gets ready.
-        gcs_port, companion_port = free_udp_blocks(2, len(scenario.uavs), SIM_PORT_STRIDE)
+        gcs_port, companion_port = vehicle_ports.bases
         # The long-range link is signed MAVLink 2: one key for the run, made here (mode 0600).
         keys = out / "keys"
         keys.mkdir(mode=0o700, exist_ok=True)
@@ -283,6 +288,7 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
             ground_ports[uav.id] = int(relay.ready["ground_port"])
         zenoh_endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
         bus = ZenohBus.open(ZenohSettings(mode="router", listen_endpoints=(zenoh_endpoint,)))
+        vehicle_ports.release()
         sim = children.start(
             "sim",
             [
@@ -309,6 +315,7 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
                 str(VEHICLE_SIGNING_LINK_ID),
             ],
             log_path=out / "logs" / "sim.log",
+            stop_timeout_s=SIM_STOP_TIMEOUT_S,
         )
         announced = {v["uav"]: int(v["sysid"]) for v in sim.ready["vehicles"]}
         for k, uav in enumerate(scenario.uavs):
@@ -366,6 +373,7 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
     except StationError as exc:
         raise FlyError(str(exc)) from None
     finally:
+        vehicle_ports.release()
         previous_sigint = signal.signal(signal.SIGINT, signal.SIG_IGN)  # cleanup must not be cut short
         try:
             if clock is not None:

@@ -38,7 +38,7 @@ from typing import Any
 
 import psutil
 
-from ground_station.run.ports import free_tcp_port, free_udp_blocks
+from ground_station.run.ports import HeldUdpBlocks, free_tcp_port
 from protocol.bus import ZenohBus, ZenohSettings
 from protocol.clock import LockstepClockMaster, LockstepSettings
 from protocol.scenario import load_scenario
@@ -158,10 +158,12 @@ def run_soak(scenario: Path, work: Path, *, until_s: float, planner_method: str 
         participant_timeout_s=30.0, start_timeout_s=READY_TIMEOUT_S))
     procs: dict[str, subprocess.Popen[str]] = {}
     logs = {name: (work / f"{name}.log").open("w") for name in ("sim", "station")}
-    gcs_port, companion_port = free_udp_blocks(2, len(uav_ids), PORT_STRIDE)
+    vehicle_ports = HeldUdpBlocks(2, len(uav_ids), PORT_STRIDE)
+    gcs_port, companion_port = vehicle_ports.bases
     try:
         # The clock first: the simulator and the station block in their join until it releases both.
         master.start()
+        vehicle_ports.release()
         procs["sim"] = subprocess.Popen(
             [SIM_PROGRAM, "run", str(soak_path), *[a for u in uav_ids for a in ("--uav", u)],
              "--sysid-base", "1", "--gcs-port", str(gcs_port), "--companion-port", str(companion_port),
@@ -203,6 +205,7 @@ def run_soak(scenario: Path, work: Path, *, until_s: float, planner_method: str 
                           clock_reason=summary.reason, dropped=dropped,
                           station=json.loads(station_out.read_text()), samples=tuple(samples))
     finally:
+        vehicle_ports.release()
         for proc in procs.values():
             if proc.poll() is None:
                 proc.kill()

@@ -52,6 +52,7 @@ def _assert_lost_uav_replanned(summary: dict[str, Any], out: Path, *, replanned_
     assert plans_before and replanned, info
     assert f"{LOST_UAV} lost" in replanned[0]["reason"], replanned[0]
 
+    assert not summary["custody"]["missing_witnesses"], info
     gave = summary["custody"]["nodes_gave"]
     taken_by_lost = {n for n, g in gave.items() if g["to"] == LOST_UAV}
     to_others = set(NODES) - taken_by_lost
