@@ -53,7 +53,9 @@ class ReplanThresholds:
     ``behind_s``: a UAV is more than this behind its plan, along its path
     (:func:`behind_plan_s`; a UAV ahead of it is not late); ``battery_margin_01``: the
     propulsion battery is below the plan's prediction by more than this fraction of its
-    capacity; ``missed_s``: a node is still not
+    capacity, and the rest of the plan, at the overdraw seen so far, would take it below its
+    reserve (a UAV a little below the prediction that can still fly its plan keeps it: the next
+    periodic replan sees its battery anyway); ``missed_s``: a node is still not
     collected this long after the plan's meeting with it (its UAV cut the corner and passed
     out of radio range, so the plan, which has it collected by then, no longer holds). A
     collected node is always an event.
@@ -325,13 +327,25 @@ class FleetView:
                 out.append(PlanEvent(kind=EventKind.BEHIND, text=text, delay_s=lag_s))
             margin_j = thresholds.battery_margin_01 * self._capacity_j[up.uav_id]
             battery_j = self.planning_battery_j(up.uav_id)
-            if battery_j < predicted_j - margin_j:
+            if battery_j < predicted_j - margin_j and self._short_on(up, predicted_j, battery_j):
                 ratio = self.drain_ratio(up.uav_id)
                 drain = f" (drains {ratio:.1f}x the model)" if ratio > 1.0 else ""
                 text = (f"{up.uav_id} battery {battery_j / 1e3:.1f} kJ below the planned "
-                        f"{predicted_j / 1e3:.1f} kJ{drain}")
+                        f"{predicted_j / 1e3:.1f} kJ{drain}, short of its reserve by the plan's end")
                 out.append(PlanEvent(kind=EventKind.BATTERY, text=text))
         return out
+
+    def _short_on(self, up: UavPlan, predicted_j: float, battery_j: float) -> bool:
+        """Whether the UAV, now at ``battery_j`` where ``up`` predicted ``predicted_j``, ends
+        the plan below its reserve if the rest costs what the part flown did, relative to the
+        plan's prediction (a headwind, a worn battery: the overdraw so far goes on)."""
+        start_j, end_j = up.battery_propulsion_j[0], up.battery_propulsion_j[-1]
+        planned_draw_j = start_j - predicted_j
+        if planned_draw_j <= 0.0:
+            return True  # below the prediction before the plan has drawn anything: no rate to go by
+        overdraw = max(1.0, (start_j - battery_j) / planned_draw_j)
+        left_j = battery_j - overdraw * (predicted_j - end_j)
+        return left_j < self._reserve_j[up.uav_id]
 
 
 ON_PATH_M = 150.0

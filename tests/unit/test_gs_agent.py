@@ -234,6 +234,42 @@ def test_planner_retires_a_uav_whose_battery_cannot_fly_any_route(scenario: Scen
     assert recorder.seen[0].params["retired"] == ("uav1",)
 
 
+def test_a_battery_below_the_prediction_is_an_event_only_when_the_plan_no_longer_leaves_the_reserve(
+        scenario: Scenario) -> None:
+    """Halfway through its plan, a UAV that drew 10 % more than predicted can still fly the rest
+    above its reserve: the plan holds. One that drew so much more that, at that rate, it would
+    end below its reserve is a battery event."""
+    from ground_station.agent.fleet_view import EventKind, ReplanThresholds, planned_at
+    from protocol.fleet import UavState
+
+    plan = FastPlanner().plan(problem_from_scenario(scenario))
+    up = plan.uav("uav1")
+    t_s = 0.5 * (up.path[0].t_s + up.finish_s)
+    pos, _, predicted_j = planned_at(up, t_s)
+    start_j, end_j = up.battery_propulsion_j[0], up.battery_propulsion_j[-1]
+    reserve_j = scenario.uav("uav1").battery_reserve_01 * scenario.uav("uav1").battery_propulsion_j
+    thresholds = ReplanThresholds(battery_margin_01=0.0)
+
+    def battery_events(overdraw: float) -> list[str]:
+        fleet = FleetView(scenario, capture_radius_m=50.0)
+        fleet.observe_uav(
+            UavState(uav_id="uav1", t_s=t_s, pos_ned_m=tuple(pos), vel_ned_m_s=up.path[0].vel_ned_m_s,
+                     battery_propulsion_j=start_j - overdraw * (start_j - predicted_j),
+                     battery_transceiver_j=20e3, buffer_used_bits=0.0),
+            mode="AUTO", mission_seq=2, mission_state=3,
+        )
+        events = fleet.events(plan, t_s, thresholds, {"uav1": True, "uav2": False})
+        return [e.text for e in events if e.kind is EventKind.BATTERY]
+
+    def left_at_end_j(overdraw: float) -> float:
+        return start_j - overdraw * (start_j - end_j)
+
+    short = 1.2 * (start_j - reserve_j) / (start_j - end_j)
+    assert left_at_end_j(1.1) > reserve_j > left_at_end_j(short)  # the two cases are what they say
+    assert battery_events(1.1) == []
+    assert [t.split()[0] for t in battery_events(short)] == ["uav1"]
+
+
 def test_fleet_view_finds_what_makes_a_plan_stale(scenario: Scenario) -> None:
     """A node reported away from where the plan meets it, a UAV far from its planned position, a
     battery below the plan's prediction: each is an event of its kind; a fresh plan has none."""
@@ -269,8 +305,10 @@ def test_fleet_view_finds_what_makes_a_plan_stale(scenario: Scenario) -> None:
     for u in scenario.uavs:
         observe(u.id, planned(u.id), u.battery_propulsion_j)
     assert fleet.events(plan, t_s, thresholds, in_force) == []
-    # uav1 is where the plan had it 30 s earlier, with 30 kJ less than predicted
-    observe("uav1", plan.uav("uav1").path[0].pos_ned_m, scenario.uav("uav1").battery_propulsion_j - 30e3)
+    # uav1 is where the plan had it 30 s earlier, with barely more than its reserve left
+    uav1 = scenario.uav("uav1")
+    nearly_reserve_j = 1.02 * uav1.battery_reserve_01 * uav1.battery_propulsion_j
+    observe("uav1", plan.uav("uav1").path[0].pos_ned_m, nearly_reserve_j)
     node_id = plan.uav("uav2").visits[0]
     node = scenario.node(node_id)
     fleet.observe_node(
