@@ -22,7 +22,14 @@ means - pass each node at its planned time - and makes the geometry flyable:
 * from where the UAV is when it takes the plan (:class:`EntryState`) an entry turn on its
   course joins the line to the first waypoint ahead, the short way round; when the first leg
   has far more time than it needs, the long way round or after whole loops, whichever keeps
-  the first leg's speed nearest the plan's cruise speed.
+  the first leg's speed nearest the plan's cruise speed;
+* no stretch of the path is timed faster than ``max_speed_fraction`` of the plan's cruise
+  speed: a plan made for where the UAV was seconds before it reaches the UAV (a slow link)
+  can ask for a first waypoint behind the UAV, or hundreds of metres away, within seconds.
+  Timed as asked, the reference would run away from the UAV, past the next node and round
+  the turn after it, and the NMPC chasing it would cut across that turn, far from the node.
+  Such a stretch is given the time it needs at that speed, and the rest of the plan (its
+  node passages included) is that much later: the path still passes over every node.
 
 Height is interpolated along the path between the nodes' heights. Before the plan's start the
 reference extrapolates back along its first leg, after its end forward along its last
@@ -46,6 +53,7 @@ _LINE, _ARC = 0, 1
 _MIN_LEG_M = 1.0
 _SIZING_PASSES = 4
 _APEX_PASSES = 8
+_ENTRY_PASSES = 3
 
 
 class RefineError(ValueError):
@@ -62,6 +70,8 @@ class RefineSettings:
     of at least ``min_loop_fraction`` of a circle of the turn radius is flown as loops.
     ``min_lead_s``: see :func:`refine_plan`. When the first leg, entered the short way, would be
     flown slower than ``slack_speed_fraction`` of the plan's cruise speed, its slack is flown.
+    ``max_speed_fraction``: no stretch is timed faster than this times the plan's cruise speed
+    (see the module docstring).
     """
 
     bank_rad: float = math.radians(22.0)
@@ -70,6 +80,7 @@ class RefineSettings:
     min_loop_fraction: float = 0.85
     min_lead_s: float = 1.0
     slack_speed_fraction: float = 0.6
+    max_speed_fraction: float = 1.25
 
     def turn_radius_m(self, ground_speed_m_s: float) -> float:
         """The radius of a steady turn at ``ground_speed_m_s`` and the design bank."""
@@ -269,6 +280,12 @@ def refine_waypoints(
     # The plan's cruise ground speed: of the legs after the first (the first one's time depends
     # on when the plan was made), or of the only one.
     cruise = float(np.median(crude_speed[1:] if len(crude_speed) > 1 else crude_speed))
+    # The fastest the reference may move: relative to the plan's speed on the legs after the first,
+    # holds left out (one leg only: to the UAV's speed, when known); the turns are sized for it.
+    planned_speed = np.linalg.norm(legs, axis=1) / (np.diff(times) - holds[:-1])
+    max_speed_m_s = s.max_speed_fraction * float(
+        np.median(planned_speed[1:]) if len(planned_speed) > 1 else start_speed_m_s or planned_speed[0])
+    crude_speed = np.minimum(crude_speed, max_speed_m_s)
     # How the first leg is begun: the entry turn the short way round; but when that leaves the
     # leg far more time than it needs (a plan made long before it is flown), the long way or
     # whole loops at the start first, whichever brings the leg's speed nearest cruise.
@@ -292,9 +309,10 @@ def refine_waypoints(
         _, way_best, loop_best = min(options)
         start = (way_best, loop_best)
     for _ in range(_SIZING_PASSES):
-        ref = _refine(pts, times, holds, index, s, start_course_rad, start_speed_m_s, turn_speed,
-                      (*start, cruise, r_entry))
-        refined = ref.arc_length_at(times[1:] - 1e-6)[1]  # at the end of each leg
+        ref = _within_speed(_refine(pts, times, holds, index, s, start_course_rad, start_speed_m_s,
+                                    turn_speed, (*start, cruise, r_entry)), max_speed_m_s)
+        leg_ends_s = np.array([p.t_s for p in ref.passages])  # each vertex after the start has one
+        refined = ref.arc_length_at(leg_ends_s - 1e-6)[1]  # at the end of each leg
         if np.all(refined <= 1.005 * turn_speed):
             break
         turn_speed = np.maximum(turn_speed, refined)
@@ -310,6 +328,17 @@ def _refine(pts: FloatArray, times: FloatArray, holds: FloatArray, index: list[i
     n = len(pts)
     nodes_ne = pts[:, 0:2]
     ne = _corners_over_nodes(nodes_ne, leg_speed, s)
+    if start_course_rad is not None:
+        # The first leg starts where the entry turn ends, not at the UAV: the first corner is
+        # placed for that (shorter) leg, so that its fillet, too, passes over the node.
+        for _ in range(_ENTRY_PASSES):
+            entry = _entry_turn(ne[0], start_course_rad, ne[1], start[3], start[0])
+            if entry is None:
+                break
+            after_entry = nodes_ne.copy()
+            after_entry[0] = entry[4]
+            ne = _corners_over_nodes(after_entry, leg_speed, s)
+            ne[0] = nodes_ne[0]
     legs = np.diff(ne, axis=0)
     leg_len = np.linalg.norm(legs, axis=1)
     dirs = legs / leg_len[:, None]
@@ -381,6 +410,21 @@ def _refine(pts: FloatArray, times: FloatArray, holds: FloatArray, index: list[i
             path.arc(f.center_ne, r, f.start_ang_rad + f.sweep_rad / 2.0, f.sweep_rad / 2.0)
     path.line_on()
     return path.build(tuple(passages), tuple(radii))
+
+
+def _within_speed(ref: FlyableReference, max_speed_m_s: float) -> FlyableReference:
+    """``ref`` re-timed so that no stretch between timed knots is flown faster than ``max_speed_m_s``:
+    such a stretch gets the time it needs at that speed, and every later knot (node passages
+    included) is that much later; ``ref`` itself when none is too fast."""
+    dt_s = np.diff(ref.knot_t_s)
+    needed_s = np.maximum(dt_s, np.diff(ref.knot_s) / max_speed_m_s)
+    if np.all(needed_s <= dt_s):
+        return ref
+    knot_t_s = ref.knot_t_s[0] + np.concatenate([[0.0], np.cumsum(needed_s)])
+    # Each passage sits on a knot: it moves with that knot.
+    passages = tuple(replace(p, t_s=float(knot_t_s[int(np.argmin(np.abs(ref.knot_t_s - p.t_s)))]))
+                     for p in ref.passages)
+    return replace(ref, knot_t_s=knot_t_s, passages=passages)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

@@ -173,7 +173,8 @@ def switch_reference(
 
     Without a current reference the new one is used as is. Otherwise the new plan's time
     offset is the one that puts its reference closest to the UAV's position ``pos_ned_m``
-    (within ``max_skew_s``), and the switch is a :class:`BlendedReference`. A finished blend
+    (within ``max_skew_s``), and the switch is a :class:`BlendedReference`. Its spatial blend
+    is sized by the distance from the UAV to the new reference there. A finished blend
     is collapsed first, so switches never nest deeper than one level of history.
     """
     if current is None:
@@ -189,8 +190,10 @@ def switch_reference(
     score = dist + 1e-3 * np.abs(taus)
     best = int(np.argmin(score))
     offset = float(taus[best])
-    old_pos, _ = current.sample(np.array([t_s]))
-    gap_m = float(np.linalg.norm(pos_new[best] - old_pos[0]))
+    # The blend carries the UAV across from where it flies to the new plan: the gap is measured
+    # from the UAV, not from the old reference, which lies hundreds of metres ahead of a UAV
+    # that fell behind it (a blend sized by that would keep the stale plan for minutes).
+    gap_m = float(np.linalg.norm(pos_new[best] - np.asarray(pos_ned_m)))
     blend_s = max(settings.min_blend_s, 1.5 * gap_m / settings.max_blend_speed_m_s)
     # The smoothstep's peak slope is 1.5: this keeps |d delta / dt| <= max_retime_rate.
     retime_s = max(settings.min_blend_s, 1.5 * abs(offset) / settings.max_retime_rate)

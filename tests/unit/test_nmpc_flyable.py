@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -147,3 +148,24 @@ def test_slack_on_the_first_leg_is_flown_as_a_loop_at_cruise_speed() -> None:
     assert np.min(pos[len(t) // 4:len(t) // 2, 0]) < -50.0  # the loop goes back behind the start
     bank_max = math.atan(float(np.max(_lateral_acc(ref, t)[2:-2])) / GRAVITY_M_S2)
     assert bank_max <= RefineSettings().bank_rad + math.radians(1.0)
+
+
+def test_a_first_waypoint_behind_the_uav_due_too_soon_is_flown_late_at_bounded_speed_over_the_node() -> None:
+    """A plan made for where the UAV was seconds ago (a slow link): its first waypoint, a node with a
+    near-U-turn after it, lies 420 m behind the UAV and is due in 9 s (47 m/s). The reference is
+    timed no faster than ``max_speed_fraction`` of cruise, every node is still passed over, and the
+    rest of the plan keeps its speeds, later by the time the first leg needed."""
+    wps = [TimedWaypoint(pos_ned_m=(-150.0, 250.0, -100.0), arrival_s=18.8),
+           TimedWaypoint(pos_ned_m=(250.0, -200.0, -100.0), arrival_s=51.3),
+           TimedWaypoint(pos_ned_m=(-200.0, -600.0, -100.0), arrival_s=83.8)]
+    settings = RefineSettings()
+    ref = refine_waypoints((186.0, -3.0, -100.0), 10.0, wps, settings, start_course_rad=0.0,
+                           start_speed_m_s=18.5)
+    cruise = float(np.median([math.dist(a.pos_ned_m, b.pos_ned_m) / (b.arrival_s - a.arrival_s)
+                              for a, b in itertools.pairwise(wps)]))
+    assert np.max(ref.speeds_m_s) <= settings.max_speed_fraction * cruise + 1e-6
+    assert all(p.miss_m < 1.0 for p in ref.passages)
+    late_s = ref.passages[0].t_s - wps[0].arrival_s
+    assert late_s > 10.0  # the first leg got the time it needs
+    for p, w in zip(ref.passages[1:], wps[1:], strict=True):
+        assert p.t_s - w.arrival_s == pytest.approx(late_s, abs=3.0)

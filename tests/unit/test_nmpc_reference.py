@@ -71,3 +71,21 @@ def test_switch_is_continuous_retimed_and_ends_on_the_new_plan() -> None:
     assert (
         np.max(np.linalg.norm(ref.sample(t)[1], axis=1)) < 18.0 * (1 + BlendSettings().max_retime_rate) + 1.0
     )
+
+
+def test_a_uav_far_behind_the_old_reference_is_blended_onto_a_new_plan_starting_at_it_quickly() -> None:
+    """The old reference ran 300 m ahead of the UAV; the new plan's reference starts at the UAV. The
+    blend is sized by how far the UAV is from the new reference, not from the old one (sized by
+    that it would last minutes and keep the UAV on the stale plan)."""
+    old = _ref()
+    t_switch = 30.0
+    uav_pos = old.sample(np.array([t_switch - 300.0 / 18.0]))[0][0]  # 300 m behind on the old plan
+    east_m_s = np.array([0.0, 18.0, 0.0])
+    new = HermiteReference(t_s=np.array([t_switch, t_switch + 20.0]),
+                           pos_ned_m=np.array([uav_pos, uav_pos + 20.0 * east_m_s]),
+                           vel_ned_m_s=np.array([east_m_s, east_m_s]))
+    ref = switch_reference(old, new, t_switch, uav_pos, BlendSettings())
+    assert isinstance(ref, BlendedReference)
+    assert ref.blend_s == pytest.approx(BlendSettings().min_blend_s)
+    t_after = np.array([t_switch + BlendSettings().min_blend_s])
+    np.testing.assert_allclose(ref.sample(t_after)[0], new.sample(t_after)[0], atol=1e-9)
