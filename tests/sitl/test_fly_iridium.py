@@ -16,7 +16,7 @@ import pytest
 from pymavlink import mavutil
 
 from protocol.mavlink import ampe_dialect
-from tests.integration._helpers.fly import REPO, fly_summary
+from tests.integration._helpers.fly import REPO, assert_thesis_run_ok, fly_summary
 
 SCENARIO = REPO / "scenarios" / "thesis_iridium.toml"
 
@@ -33,13 +33,13 @@ def _tlog(path: Path) -> list[Any]:
 
 
 @pytest.mark.sitl
-@pytest.mark.slow  # a whole mission of 60-70 s wall; not yet run to a pass with the uplink command fix
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(300)  # a whole mission of 30-50 s wall
 def test_fly_thesis_mission_over_iridium_with_compact_uploads(tmp_path: Path) -> None:
-    """The mission completes with every node's data in the ledger; every upload went by the
-    compact path and was confirmed by the companion's AMPE_PLAN_SUMMARY, whose item count and
-    CRC-32 on the wire are those the ground station expected; no standard mission-protocol
-    upload crossed the link; the vehicle's position came at the thinned 0.5 Hz (not 4 Hz)."""
+    """The mission passes as every thesis run must (complete, every node's data delivered and
+    accounted for, every UAV above its reserve, no pair inside the anti-collision box); every
+    upload went by the compact path and was confirmed by the companion's AMPE_PLAN_SUMMARY,
+    whose item count and CRC-32 on the wire are those the ground station expected; no standard
+    mission-protocol upload crossed the link; the vehicle's position came at the thinned 0.5 Hz (not 4 Hz)."""
     out = tmp_path / "run"
     summary = fly_summary(SCENARIO, out, timeout_s=290)
     nodes = {n: (v["collected_by"], v["delivered_bits"], v["data_bits"]) for n, v in summary["nodes"].items()}
@@ -49,8 +49,7 @@ def test_fly_thesis_mission_over_iridium_with_compact_uploads(tmp_path: Path) ->
         "nodes": nodes,
         "uploads": [(u["uav_id"], u["plan_id"], u["result"], u["operation"], u["detail"]) for u in uploads],
     }
-    assert summary["end_reason"] == "mission complete", brief
-    assert all(delivered == bits for _by, delivered, bits in nodes.values()), brief
+    assert_thesis_run_ok(summary)
     ok = [u for u in uploads if u["result"] == "success"]
     assert {u["uav_id"] for u in ok} == {"uav1", "uav2"}, brief
     assert {u["operation"] for u in uploads} == {"compact_upload"}, brief

@@ -14,28 +14,14 @@ steps until the UAVs are home; after that each UAV circles its own holding point
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import pytest
 
-from tests.integration._helpers.custody import assert_custody_balanced
-from tests.integration._helpers.fly import REPO, fly_summary
+from tests.integration._helpers.fly import REPO, assert_thesis_run_ok, fly_summary
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(200)]
 
 SCENARIOS = REPO / "scenarios"
-
-
-def assert_thesis_run_ok(summary: dict[str, Any]) -> None:
-    """The pass criteria every thesis run shares (see the module docstring)."""
-    adopted = [(r["started_s"], r["reason"], r["visits"]) for r in summary["replans"] if r["adopted"]]
-    assert summary["end_reason"] == "mission complete", adopted
-    for node_id, node in summary["nodes"].items():
-        assert node["delivered_bits"] == node["data_bits"], (node_id, node, adopted)
-    safety = summary["safety"]
-    assert safety["every_uav_above_reserve"], safety["batteries"]
-    assert safety["no_pair_inside_anti_collision_box"], safety["pairs"]
-    assert_custody_balanced(summary)
 
 
 def _with_planner(tmp_path: Path, method: str) -> Path:
