@@ -6,9 +6,12 @@
     ground station <-- [ground socket] <--down model-- [vehicle socket] <-- vehicle
 
 Each side has a bound socket and a peer: a fixed address, or (if unset) the last source
-that sent to that socket, so either end may be ``udpin`` or ``udpout``. One thread runs a
-selector over the sockets and the control socket and sleeps until the next scheduled
-delivery, so an idle or RFD900-rate relay costs next to no CPU.
+that sent to that socket, so either end may be ``udpin`` or ``udpout``. One thread waits in
+``select(2)`` on the sockets and the control socket until the next scheduled delivery, so an
+idle or RFD900-rate relay costs next to no CPU. ``select`` because its timeout has microsecond
+resolution: ``epoll``/``poll`` (the default selector) round a timeout up to the next whole
+millisecond, which released every frame 0-1 ms (about 0.6-0.75 ms on average) after the model
+said it was due, on every hop.
 
 The control socket takes one JSON object per datagram and answers with one (see
 :meth:`LinkRelay.handle_command` for the commands).
@@ -17,10 +20,12 @@ The control socket takes one JSON object per datagram and answers with one (see
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import json
 import math
-import selectors
+import select
 import socket
+import sys
 import threading
 from dataclasses import dataclass
 from typing import Any
@@ -33,6 +38,19 @@ Address = tuple[str, int]
 
 _MAX_DATAGRAM = 65_535
 _IDLE_POLL_S = 0.2  # the longest the loop sleeps, so a stop request is seen promptly
+_PR_SET_TIMERSLACK = 29  # prctl(2) option (linux/prctl.h)
+_TIMER_SLACK_NS = 1_000  # the kernel's default lets a timed wait overrun by up to 50 us
+
+
+def _tighten_timer_slack() -> None:
+    """Let the calling thread's timed waits end within about 1 us of their timeout (Linux only).
+
+    Best effort: without it a wait ends up to 50 us late (the default slack), once per hop.
+    """
+    if sys.platform != "linux":
+        return
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).prctl(_PR_SET_TIMERSLACK, _TIMER_SLACK_NS, 0, 0, 0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -249,24 +267,32 @@ class LinkRelay:
             return _IDLE_POLL_S
         return min(_IDLE_POLL_S, max(0.0, min(pending) - self._clock.now_s()))
 
+    def _readable(self, timeout_s: float) -> list[socket.socket]:
+        """The relay's sockets with data, waiting up to ``timeout_s`` (microsecond resolution).
+
+        ``select(2)`` takes descriptors below 1024 only: fine for the ``ampe-link`` process,
+        which opens three.
+        """
+        sockets = [self._ground.sock, self._vehicle.sock, self._control]
+        readable, _, _ = select.select(sockets, [], [], timeout_s)
+        return readable
+
     def serve(self) -> None:
-        """Relay until :meth:`stop` is called (runs in the calling thread)."""
-        selector = selectors.DefaultSelector()
-        selector.register(self._ground.sock, selectors.EVENT_READ, "ground")
-        selector.register(self._vehicle.sock, selectors.EVENT_READ, "vehicle")
-        selector.register(self._control, selectors.EVENT_READ, "control")
-        try:
-            while not self._stop.is_set():
-                timeout_s = self._deliver_due()
-                for key, _ in selector.select(timeout_s):
-                    if key.data == "ground":
-                        self._receive(self._ground, self._up)
-                    elif key.data == "vehicle":
-                        self._receive(self._vehicle, self._down)
-                    else:
-                        self._serve_control()
-        finally:
-            selector.close()
+        """Relay until :meth:`stop` is called (runs in the calling thread).
+
+        Each pass sends what is due, then waits for the next due time or a datagram,
+        whichever comes first: a frame leaves when the link model says it arrives.
+        """
+        _tighten_timer_slack()
+        while not self._stop.is_set():
+            timeout_s = self._deliver_due()
+            for sock in self._readable(timeout_s):
+                if sock is self._ground.sock:
+                    self._receive(self._ground, self._up)
+                elif sock is self._vehicle.sock:
+                    self._receive(self._vehicle, self._down)
+                else:
+                    self._serve_control()
 
     def start(self) -> None:
         """Relay in a background thread."""
