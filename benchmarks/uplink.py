@@ -14,7 +14,7 @@ what the standard protocol needs at best: (items + 1) round trips at the profile
 one-way delay, plus the serialisation time of every frame (COUNT, the requests, the items,
 the ACK) at the link rate. ``ratio`` = median ``uplink_s`` / ``lower_bound_s``;
 ``mean_jitter_bound_s`` is the same bound with each direction's mean jitter added to the
-round trip (the bound itself ignores jitter).
+round trip (the bound itself ignores jitter), and ``mean_jitter_ratio`` the median against it.
 
 The ``compact`` rows (``method`` = ``compact``, shown as ``iridium_sbd/compact``) send the
 same kind of timed plan with :class:`~ground_station.uplink.CompactPlanUplink` over the
@@ -32,7 +32,9 @@ A last ``relay_cpu`` row measures the emulator's own CPU share while it relays t
 offered at the RFD900 profile's full rate.
 
 Run: ``python benchmarks/uplink.py [--quick]``; prints a table and writes
-``benchmarks/results/uplink.json``.
+``benchmarks/results/uplink.json``. ``--only`` (profiles, ``compact``, ``relay_cpu``) and
+``--loss`` / ``--items`` run part of the plan and replace just those rows in the file, so
+the full benchmark can be run in parts that each take a few minutes.
 """
 
 from __future__ import annotations
@@ -105,6 +107,11 @@ def lower_bound_s(
     return (items + 1) * round_trip_s + up_s + down_s
 
 
+def _ratio(time_s: float | None, bound_s: float | None) -> float | None:
+    """``time_s / bound_s``, or ``None`` without a time or a (non-zero) bound."""
+    return None if time_s is None or not bound_s else time_s / bound_s
+
+
 def _free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("127.0.0.1", 0))
@@ -141,6 +148,7 @@ def run_case(profile_name: str, loss_01: float, item_counts: list[int], repeats:
                 reports: list[TransferReport] = [client.upload(_mission(items)) for _ in range(repeats)]
                 ok = [r for r in reports if r.ok]
                 bound_s = lower_bound_s(profile_name, items, sizes)
+                jitter_bound_s = lower_bound_s(profile_name, items, sizes, mean_jitter=True)
                 uplink = statistics.median(r.transfer_s or r.duration_s for r in ok) if ok else None
                 rows.append(
                     {
@@ -152,8 +160,9 @@ def run_case(profile_name: str, loss_01: float, item_counts: list[int], repeats:
                         "uplink_s": uplink,
                         "confirmed_s": statistics.median(r.duration_s for r in ok) if ok else None,
                         "lower_bound_s": bound_s,
-                        "mean_jitter_bound_s": lower_bound_s(profile_name, items, sizes, mean_jitter=True),
-                        "ratio": None if uplink is None or bound_s == 0.0 else uplink / bound_s,
+                        "mean_jitter_bound_s": jitter_bound_s,
+                        "ratio": _ratio(uplink, bound_s),
+                        "mean_jitter_ratio": _ratio(uplink, jitter_bound_s),
                         "successes": len(ok),
                         "repeats": repeats,
                         "results": sorted({r.result.value for r in reports}),
@@ -221,6 +230,7 @@ def run_compact(item_counts: list[int], losses: list[float], repeats: int) -> li
                 chunks = sent[-1][0].chunks if sent else 0
                 bound_s = compact_lower_bound_s(*_compact_frame_sizes(sent[-1][1])) if sent else None
                 uplink_s = statistics.median(r.transfer_s or r.duration_s for r in ok) if ok else None
+                jitter_bound_s = None if bound_s is None else bound_s + 0.5 * jitter_s
                 rows.append(
                     {
                         "case": "compact_upload",
@@ -234,8 +244,9 @@ def run_compact(item_counts: list[int], losses: list[float], repeats: int) -> li
                         "uplink_s": uplink_s,
                         "confirmed_s": statistics.median(r.duration_s for r in ok) if ok else None,
                         "lower_bound_s": bound_s,
-                        "mean_jitter_bound_s": None if bound_s is None else bound_s + 0.5 * jitter_s,
-                        "ratio": None if uplink_s is None or bound_s is None else uplink_s / bound_s,
+                        "mean_jitter_bound_s": jitter_bound_s,
+                        "ratio": _ratio(uplink_s, bound_s),
+                        "mean_jitter_ratio": _ratio(uplink_s, jitter_bound_s),
                         "successes": len(ok),
                         "repeats": repeats,
                         "results": sorted({r.result.value for r in reports}),
@@ -311,7 +322,7 @@ def _format_row(row: dict[str, Any]) -> str:
     return (
         f"{name:<19} {row['items']:>5} {row['loss']:>5.2f} {_fmt(row['uplink_s'], '9.3f')} "
         f"{_fmt(row['confirmed_s'], '11.3f')} {_fmt(row['lower_bound_s'], '9.3f')} "
-        f"{_fmt(row['ratio'], '6.2f')} "
+        f"{_fmt(row['ratio'], '6.2f')} {_fmt(row.get('mean_jitter_ratio'), '8.2f')} "
         f"{row['successes']:>3}/{row['repeats']:<3} {row['retransmissions']:>6} {row['restarts']:>5} "
         f"{_fmt(row.get('frames'), '6.0f')} {_fmt(row.get('bytes'), '6.0f')}  {','.join(row['results'])}"
     )
@@ -319,14 +330,44 @@ def _format_row(row: dict[str, Any]) -> str:
 
 HEADER = (
     f"{'profile':<19} {'items':>5} {'loss':>5} {'uplink_s':>9} {'confirmed_s':>11} {'bound_s':>9} "
-    f"{'ratio':>6} {'ok':>7} {'retx':>6} {'rstrt':>5} {'frames':>6} {'bytes':>6}  results"
+    f"{'ratio':>6} {'mj_ratio':>8} {'ok':>7} {'retx':>6} {'rstrt':>5} {'frames':>6} {'bytes':>6}  results"
 )
+
+
+PARTS = (LOOPBACK, "wifi", "rfd900", "iridium_sbd", COMPACT, "relay_cpu")
+
+
+def _row_key(row: dict[str, Any]) -> tuple[Any, ...]:
+    return (row["case"], row["profile"], row.get("method"), row.get("items"), row.get("loss"))
+
+
+def merge_rows(old: list[dict[str, Any]], new: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``old`` with each row that ``new`` measured again replaced in place; new cases appended."""
+    fresh = {_row_key(row): row for row in new}
+    merged = [fresh.pop(_row_key(row), row) for row in old]
+    return merged + [row for row in new if _row_key(row) in fresh]
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer cases, one upload each (< 2 min)")
+    parser.add_argument(
+        "--only", type=lambda text: text.split(","), default=None,
+        help=f"comma-separated parts to run ({', '.join(PARTS)}); their rows replace those in the file",
+    )  # fmt: skip
+    parser.add_argument(
+        "--loss", type=float, action="append", default=None,
+        help="run only this loss (repeatable); its rows replace those in the file",
+    )  # fmt: skip
+    parser.add_argument(
+        "--items", type=int, action="append", default=None,
+        help="run only this mission size (repeatable); its rows replace those in the file",
+    )  # fmt: skip
     args = parser.parse_args(argv)
+    unknown = sorted(set(args.only or ()) - set(PARTS))
+    if unknown:
+        parser.error(f"--only: unknown part(s) {', '.join(unknown)}; known: {', '.join(PARTS)}")
+    parts = set(args.only or PARTS)
     if args.quick:
         plan = [
             (LOOPBACK, [10, 50], [0.0], 3),
@@ -342,14 +383,26 @@ def main(argv: list[str] | None = None) -> int:
             ("iridium_sbd", [10], [0.0], 1),
         ]
         compact = ([10, 20, 60], [0.0, 0.1, 0.2], 2)
+
+    def wanted(losses: list[float]) -> list[float]:
+        return [loss for loss in losses if args.loss is None or loss in args.loss]
+
+    def sizes(item_counts: list[int]) -> list[int]:
+        return [n for n in item_counts if args.items is None or n in args.items]
+
     t0_s = time.monotonic()
     print(HEADER, flush=True)
     rows: list[dict[str, Any]] = []
     for profile_name, item_counts, losses, repeats in plan:
-        for loss_01 in losses:
-            rows.extend(run_case(profile_name, loss_01, item_counts, repeats))
-    rows.extend(run_compact(*compact))
-    rows.append(relay_cpu("rfd900", 5.0 if args.quick else 20.0))
+        for loss_01 in wanted(losses) if profile_name in parts and sizes(item_counts) else []:
+            rows.extend(run_case(profile_name, loss_01, sizes(item_counts), repeats))
+    if COMPACT in parts and wanted(compact[1]) and sizes(compact[0]):
+        rows.extend(run_compact(sizes(compact[0]), wanted(compact[1]), compact[2]))
+    if "relay_cpu" in parts and args.loss is None and args.items is None:
+        rows.append(relay_cpu("rfd900", 5.0 if args.quick else 20.0))
+    partial = args.only is not None or args.loss is not None or args.items is not None
+    if partial and RESULTS.exists():
+        rows = merge_rows(json.loads(RESULTS.read_text()), rows)
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(rows, indent=2) + "\n")
     print(f"wrote {RESULTS} ({len(rows)} rows) in {time.monotonic() - t0_s:.1f} s", flush=True)
