@@ -12,7 +12,8 @@ it is left with slowly), and a heavy throttle penalty (it barely speeds up to wi
 time lost in a turn). Height and vertical speed keep their weights, so altitude is held. In
 the SITL X-8 the UAV overshoots its turns by a few hundred metres and falls 12-20 s behind
 its plan each time, without leaving the flight box. Penalising turning more than this (a yaw
-rate weight of 700-1000) is past a cliff: the UAV circles or runs out to the edge of the box.
+rate weight of 700-1000, 1400-2000 times the nominal 0.5) is past a cliff: the UAV circles or
+runs out to the edge of the box.
 """
 
 from __future__ import annotations
