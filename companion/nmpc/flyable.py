@@ -23,9 +23,10 @@ means - pass each node at its planned time - and makes the geometry flyable:
   course joins the line to the first waypoint ahead, the short way round; when the first leg
   has far more time than it needs, the long way round or after whole loops, whichever keeps
   the first leg's speed nearest the plan's cruise speed;
-* no stretch of the path is timed faster than ``max_speed_fraction`` of the plan's cruise
-  speed: a plan made for where the UAV was seconds before it reaches the UAV (a slow link)
-  can ask for a first waypoint behind the UAV, or hundreds of metres away, within seconds.
+* no stretch of the path is timed faster than ``max_speed_fraction`` of the plan's fastest
+  leg after the first (in wind, a tailwind leg: the plan's own legs are never slowed). A plan
+  made for where the UAV was seconds before it reaches the UAV (a slow link) can ask for a
+  first waypoint behind the UAV, or hundreds of metres away, within seconds.
   Timed as asked, the reference would run away from the UAV, past the next node and round
   the turn after it, and the NMPC chasing it would cut across that turn, far from the node.
   Such a stretch is given the time it needs at that speed, and the rest of the plan (its
@@ -70,8 +71,8 @@ class RefineSettings:
     of at least ``min_loop_fraction`` of a circle of the turn radius is flown as loops.
     ``min_lead_s``: see :func:`refine_plan`. When the first leg, entered the short way, would be
     flown slower than ``slack_speed_fraction`` of the plan's cruise speed, its slack is flown.
-    ``max_speed_fraction``: no stretch is timed faster than this times the plan's cruise speed
-    (see the module docstring).
+    ``max_speed_fraction``: no stretch is timed faster than this times the plan's fastest leg
+    after the first (see the module docstring).
     """
 
     bank_rad: float = math.radians(22.0)
@@ -280,11 +281,13 @@ def refine_waypoints(
     # The plan's cruise ground speed: of the legs after the first (the first one's time depends
     # on when the plan was made), or of the only one.
     cruise = float(np.median(crude_speed[1:] if len(crude_speed) > 1 else crude_speed))
-    # The fastest the reference may move: relative to the plan's speed on the legs after the first,
-    # holds left out (one leg only: to the UAV's speed, when known); the turns are sized for it.
+    # The fastest the reference may move: relative to the plan's fastest leg after the first, holds
+    # left out (one leg only: to the UAV's speed, when known); the turns are sized for it. The
+    # fastest, not the median: in wind a tailwind leg is planned faster than the others and
+    # must keep its time.
     planned_speed = np.linalg.norm(legs, axis=1) / (np.diff(times) - holds[:-1])
     max_speed_m_s = s.max_speed_fraction * float(
-        np.median(planned_speed[1:]) if len(planned_speed) > 1 else start_speed_m_s or planned_speed[0])
+        np.max(planned_speed[1:]) if len(planned_speed) > 1 else start_speed_m_s or planned_speed[0])
     crude_speed = np.minimum(crude_speed, max_speed_m_s)
     # How the first leg is begun: the entry turn the short way round; but when that leaves the
     # leg far more time than it needs (a plan made long before it is flown), the long way or

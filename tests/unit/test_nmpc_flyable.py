@@ -153,19 +153,35 @@ def test_slack_on_the_first_leg_is_flown_as_a_loop_at_cruise_speed() -> None:
 def test_a_first_waypoint_behind_the_uav_due_too_soon_is_flown_late_at_bounded_speed_over_the_node() -> None:
     """A plan made for where the UAV was seconds ago (a slow link): its first waypoint, a node with a
     near-U-turn after it, lies 420 m behind the UAV and is due in 9 s (47 m/s). The reference is
-    timed no faster than ``max_speed_fraction`` of cruise, every node is still passed over, and the
-    rest of the plan keeps its speeds, later by the time the first leg needed."""
+    timed no faster than ``max_speed_fraction`` of the fastest later leg, every node is still
+    passed over, and the rest of the plan keeps its speeds, later by the time the first leg needed."""
     wps = [TimedWaypoint(pos_ned_m=(-150.0, 250.0, -100.0), arrival_s=18.8),
            TimedWaypoint(pos_ned_m=(250.0, -200.0, -100.0), arrival_s=51.3),
            TimedWaypoint(pos_ned_m=(-200.0, -600.0, -100.0), arrival_s=83.8)]
     settings = RefineSettings()
     ref = refine_waypoints((186.0, -3.0, -100.0), 10.0, wps, settings, start_course_rad=0.0,
                            start_speed_m_s=18.5)
-    cruise = float(np.median([math.dist(a.pos_ned_m, b.pos_ned_m) / (b.arrival_s - a.arrival_s)
-                              for a, b in itertools.pairwise(wps)]))
-    assert np.max(ref.speeds_m_s) <= settings.max_speed_fraction * cruise + 1e-6
+    fastest = max(math.dist(a.pos_ned_m, b.pos_ned_m) / (b.arrival_s - a.arrival_s)
+                  for a, b in itertools.pairwise(wps))
+    assert np.max(ref.speeds_m_s) <= settings.max_speed_fraction * fastest + 1e-6
     assert all(p.miss_m < 1.0 for p in ref.passages)
     late_s = ref.passages[0].t_s - wps[0].arrival_s
     assert late_s > 10.0  # the first leg got the time it needs
     for p, w in zip(ref.passages[1:], wps[1:], strict=True):
         assert p.t_s - w.arrival_s == pytest.approx(late_s, abs=3.0)
+
+
+def test_a_tailwind_leg_planned_faster_than_the_others_keeps_its_time() -> None:
+    """In a 5 m/s wind an 18 m/s UAV's plan has legs at 13-23 m/s of ground speed: the speed
+    cap for late plans slows none of them, and every node is passed at its planned time."""
+    legs = [((500.0, 0.0), 23.0), ((500.0, 400.0), 18.0), ((100.0, 400.0), 13.0),
+            ((100.0, -50.0), 18.0), ((500.0, -50.0), 23.0)]
+    wps, t_s, here = [], 0.0, (0.0, 0.0)
+    for (n, e), speed in legs:
+        t_s += math.dist(here, (n, e)) / speed
+        wps.append(TimedWaypoint(pos_ned_m=(n, e, -100.0), arrival_s=t_s))
+        here = (n, e)
+    ref = refine_waypoints((0.0, 0.0, -100.0), 0.0, wps, RefineSettings(), start_course_rad=0.0,
+                           start_speed_m_s=23.0)
+    for passage, wp in zip(ref.passages, wps, strict=True):
+        assert passage.t_s == pytest.approx(wp.arrival_s, abs=0.5), (passage, wp)
