@@ -54,6 +54,7 @@ import psutil
 from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.mission_raw_server import MissionRawServer
 
+from ground_station.run.ports import free_udp_port
 from ground_station.uplink import MissionUplinkClient, RtoSettings, TransferReport, UplinkSettings
 from protocol.mavlink import open_udp_endpoint
 from protocol.mission import MissionItem
@@ -112,13 +113,6 @@ def _ratio(time_s: float | None, bound_s: float | None) -> float | None:
     return None if time_s is None or not bound_s else time_s / bound_s
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
-
-
 def _settings(profile_name: str) -> UplinkSettings:
     # The link's nominal round trip seeds the estimator; the client measures from there.
     link = profile("ideal" if profile_name == LOOPBACK else profile_name)
@@ -130,7 +124,7 @@ def _settings(profile_name: str) -> UplinkSettings:
 
 def run_case(profile_name: str, loss_01: float, item_counts: list[int], repeats: int) -> list[dict[str, Any]]:
     """Every item count for one (profile, loss), ``repeats`` uploads each, on one emulator."""
-    port = _free_udp_port()
+    port = free_udp_port()
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.AUTOPILOT))
     sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
     server = MissionRawServer(sdk.server_component())

@@ -282,17 +282,16 @@ def refine_waypoints(
     # on when the plan was made), or of the only one.
     cruise = float(np.median(crude_speed[1:] if len(crude_speed) > 1 else crude_speed))
     # The fastest the reference may move: relative to the plan's fastest leg after the first, holds
-    # left out (one leg only: to the UAV's speed, when known); the turns are sized for it. The
-    # fastest, not the median: in wind a tailwind leg is planned faster than the others and
+    # left out (one leg only: to the UAV's speed, when known); the entry turn is sized for no more.
+    # The fastest, not the median: in wind a tailwind leg is planned faster than the others and
     # must keep its time.
     planned_speed = np.linalg.norm(legs, axis=1) / (np.diff(times) - holds[:-1])
     max_speed_m_s = s.max_speed_fraction * float(
         np.max(planned_speed[1:]) if len(planned_speed) > 1 else start_speed_m_s or planned_speed[0])
-    crude_speed = np.minimum(crude_speed, max_speed_m_s)
     # How the first leg is begun: the entry turn the short way round; but when that leaves the
     # leg far more time than it needs (a plan made long before it is flown), the long way or
     # whole loops at the start first, whichever brings the leg's speed nearest cruise.
-    r_entry = s.turn_radius_m(max(start_speed_m_s or 0.0, float(crude_speed[0])))
+    r_entry = s.turn_radius_m(max(start_speed_m_s or 0.0, min(float(crude_speed[0]), max_speed_m_s)))
     start = (1.0, 0.0)
     short = _refine(pts, times, holds, index, s, start_course_rad, start_speed_m_s, turn_speed,
                     (1.0, 0.0, cruise, r_entry))

@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import socket
 import subprocess
 import time
 from collections.abc import Iterator
@@ -21,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ground_station.run.ports import free_udp_port
 from ground_station.uplink.compact import CompactPlanUplink, CompactUplinkSettings
 from ground_station.uplink.rtt import RtoSettings
 from protocol.frames import LocalTangentPlane
@@ -110,12 +110,6 @@ class Rig:
         return stats["up"]["packets_in"], stats["up"]["dropped_total"] + stats["down"]["dropped_total"]
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
 def _wait_ready(log_path: Path, proc: subprocess.Popen[bytes], timeout_s: float) -> None:
     """Wait for the daemon's ``ready`` JSON line; fail with its log if it exits or takes too long."""
     deadline = time.monotonic() + timeout_s
@@ -145,7 +139,7 @@ def compact_rig(tmp: Path, *, propagation_s: tuple[float, float] | None, loss_01
     host = SimHost([vehicle], dt_s=0.02, real_time_factor=1.0)
     key = tmp / "ground.key"
     generate_key_file(key)
-    ground_port = _free_udp_port()
+    ground_port = free_udp_port()
     processes = ProcessGroup()
     host.start()
     link: LinkEmulatorProcess | None = None

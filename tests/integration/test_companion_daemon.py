@@ -31,6 +31,7 @@ from typing import Any
 
 import pytest
 
+from ground_station.run.ports import free_udp_port
 from protocol.mavlink import MavEndpoint, SigningConfig, generate_key_file, open_udp_endpoint
 from protocol.mavlink.messages import plan_summary_message, waypoint_time_messages
 from protocol.mission import TimedWaypoint, mission_crc32, waypoints_to_mission_items
@@ -243,12 +244,6 @@ class GroundStation:
         self.companion.close()
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
 def _json_lines(path: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.startswith("{")]
 
@@ -320,7 +315,7 @@ def test_companion_flies_the_plan_survives_sigkill_and_resumes(
     host.start()
     ready = {"gcs_port": gcs_ep.port, "companion_port": companion_ep.port}
     relay = CountingRelay(int(ready["companion_port"]))
-    ground_port = _free_udp_port()
+    ground_port = free_udp_port()
     gcs = GroundStation(int(ready["gcs_port"]), ground_port)
     status_path = tmp_path / "status.json"
     try:
@@ -544,7 +539,7 @@ def test_companion_collects_over_zenoh_radio_and_hands_custody_to_the_base(
     world = World(scenario, router, [vehicle], dt_s=0.02)  # the radio: R_con, link rates
     host = SimHost([vehicle], dt_s=0.02, real_time_factor=1.0, hooks=[world])
     host.start()
-    ground_port = _free_udp_port()
+    ground_port = free_udp_port()
     key = tmp_path / "ground.key"
     generate_key_file(key)
     signing = SigningConfig(key_path=key, link_id=1, timestamp_path=tmp_path / "gcs.sigts")
@@ -636,7 +631,7 @@ def test_companion_ticks_on_the_lockstep_clock_and_stops_with_it(
         master.start()
         proc = processes.start(
             ["python", "-m", "companion.cli", "run", "--scenario", str(SCENARIO), "--uav", "uav1",
-             "--autopilot", f"udp:127.0.0.1:{_free_udp_port()}", "--zenoh", endpoint, "--clock", "lockstep",
+             "--autopilot", f"udp:127.0.0.1:{free_udp_port()}", "--zenoh", endpoint, "--clock", "lockstep",
              "--status-file", str(status_path), "--codegen-cache-dir", str(tmp_path / "casadi")],
             log_path=tmp_path / "companion.log")
         summary = master.join(timeout_s=50.0)

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from ground_station.run.ports import free_udp_port
 from protocol.bus import ZenohBus, ZenohSettings
 from protocol.codec import decode
 from protocol.fleet import NodeState
@@ -202,7 +203,7 @@ def test_companion_out_port_reaches_a_listening_mavsdk(processes: ProcessGroup, 
     """A companion that listens (MAVSDK udpin, as on a flight computer) hears the vehicle first."""
     from mavsdk import ComponentType, Configuration, Mavsdk
 
-    listen_port = _free_udp_port()
+    listen_port = free_udp_port()
     log = tmp_path / "sim.log"
     processes.start(
         [
@@ -233,11 +234,3 @@ def test_companion_out_port_reaches_a_listening_mavsdk(processes: ProcessGroup, 
         assert system is not None and system.get_system_id() == 1
     finally:
         sdk.destroy()
-
-
-def _free_udp_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])

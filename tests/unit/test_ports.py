@@ -5,19 +5,17 @@ from __future__ import annotations
 import errno
 import socket
 
-import pytest
-
 from ground_station.run.ports import HOST, HeldUdpBlocks
 
 
-def _bind(port: int) -> socket.socket:
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        sock.bind((HOST, port))
-    except OSError:
-        sock.close()
-        raise
-    return sock
+def _bind_errno(port: int) -> int:
+    """0 when a UDP socket can bind ``port`` on loopback now, else the bind's errno."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        try:
+            sock.bind((HOST, port))
+        except OSError as error:
+            return error.errno or -1
+    return 0
 
 
 def test_held_ports_are_refused_to_others_until_released() -> None:
@@ -25,18 +23,14 @@ def test_held_ports_are_refused_to_others_until_released() -> None:
     with HeldUdpBlocks(2, count, stride) as held:
         ports = [base + stride * k for base in held.bases for k in range(count)]
         assert len(set(ports)) == 2 * count
-        for port in ports:
-            with pytest.raises(OSError) as refused:
-                _bind(port)
-            assert refused.value.errno == errno.EADDRINUSE
+        assert [_bind_errno(p) for p in ports] == [errno.EADDRINUSE] * len(ports)
         held.release()
-        for port in ports:
-            _bind(port).close()
+        assert [_bind_errno(p) for p in ports] == [0] * len(ports)
 
 
 def test_release_is_idempotent_and_the_context_releases() -> None:
     with HeldUdpBlocks(1, 2, 10) as held:
         base = held.bases[0]
+        assert _bind_errno(base) == errno.EADDRINUSE
     held.release()
-    _bind(base).close()
-    _bind(base + 10).close()
+    assert _bind_errno(base) == 0 and _bind_errno(base + 10) == 0
