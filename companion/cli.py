@@ -11,7 +11,8 @@ environment, then the file). Bad input is reported on one line naming the file, 
 flag and the reason; the exit code is then 2.
 
 Once built (links open, clock aligned with the autopilot, NMPC ready) it prints one JSON line
-``{"event": "ready", "uav": ..., "system_id": ..., "t_s": ...}`` on stdout, and
+``{"event": "ready", "uav": ..., "system_id": ..., "t_s": ...}`` on stdout (on the lock-step
+clock: before it joins the clock, without ``t_s``), and
 ``{"event": "stopped", ...}`` when it ends, as the other AMPE programs do, so a supervisor
 (``ampe fly``) can wait for it; logs go to stderr.
 """
@@ -52,8 +53,14 @@ def run(args: argparse.Namespace) -> int:
 
     flags: dict[str, Any] = {name: getattr(args, name) for name in CompanionSettings.model_fields}
     settings = load_settings(flags, args.config)
+
+    def ready(**fields: Any) -> None:
+        _event("ready", uav=settings.uav, system_id=settings.system_id, **fields)
+
+    lockstep = settings.clock == "lockstep"
     try:
-        daemon = build_daemon(settings)
+        # On the lock-step clock, ready comes before the join (see build_daemon).
+        daemon = build_daemon(settings, before_join=ready if lockstep else None)
     except StartupError as exc:
         print(f"ampe-companion: {exc}", file=sys.stderr)
         return 1
@@ -63,7 +70,8 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    _event("ready", uav=settings.uav, system_id=settings.system_id, t_s=daemon.clock.now_s())
+    if not lockstep:
+        ready(t_s=daemon.clock.now_s())
     try:
         daemon.run()
     finally:

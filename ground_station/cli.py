@@ -61,6 +61,14 @@ def fly(
             "--real-time-factor", help="mission seconds per wall second (links are rescaled to stay honest)"
         ),
     ] = 10.0,
+    clock: Annotated[
+        str,
+        typer.Option(
+            "--clock",
+            help="lockstep: simulator, companions and station step on one lock-step clock paced at "
+            "the real-time factor; wall: each paces itself on the wall clock",
+        ),
+    ] = "lockstep",
     until_s: Annotated[
         float | None,
         typer.Option("--until-s", help="stop at this mission time (default: the scenario's duration)"),
@@ -93,6 +101,7 @@ def fly(
             FlySettings(
                 out_dir=run_dir,
                 real_time_factor=real_time_factor,
+                clock=clock,
                 until_s=until_s,
                 faults=FaultSettings(
                     kill_station_at_s=kill_station_at,

@@ -328,6 +328,14 @@ class LockstepClockMaster:
         with self._cond:
             return tuple(sorted(self._peers))
 
+    def remove(self, participant_id: str) -> None:
+        """Stop waiting for ``participant_id`` at once, as if it had left (thread-safe): for the
+        owner of a participant it knows is gone (a killed process), which would otherwise hold
+        the clock for ``participant_timeout_s`` when next due."""
+        with self._cond:
+            if self._peers.pop(participant_id, None) is not None:
+                self._cond.notify_all()
+
     # running -------------------------------------------------------------------------------
 
     def start(self) -> None:

@@ -249,11 +249,6 @@ def run(args: argparse.Namespace) -> int:
             )
         )
         hooks.append(World(scenario, bus, vehicles, dt_s=args.dt_s))
-        if args.lockstep:
-            clock = LockstepClockParticipant(bus, args.lockstep)
-    host = SimHost(
-        vehicles, dt_s=args.dt_s, real_time_factor=None if args.fast else args.speed, hooks=hooks, clock=clock
-    )
     stop = threading.Event()
 
     def on_signal(_signum: int, _frame: FrameType | None) -> None:
@@ -261,9 +256,19 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    # Ready before joining the lock-step clock: its master releases no one before every
+    # participant has joined, and whoever starts this program may start the others only once
+    # it knows the vehicles' ports.
     print(json.dumps({"event": "ready", "vehicles": announce}), flush=True)
+    if bus is not None and args.lockstep:
+        clock = LockstepClockParticipant(bus, args.lockstep)
+    host = SimHost(
+        vehicles, dt_s=args.dt_s, real_time_factor=None if args.fast else args.speed, hooks=hooks, clock=clock
+    )
     duration_s = args.duration_s if args.duration_s is not None else scenario.scenario.duration_s
     host.run_until(duration_s, stop)
+    if clock is not None:
+        clock.close()  # leave: the master stops waiting for this simulator
     # Each node's custody at the end, for the run's accounting of every data message.
     node_custody = {
         station.node_id: {"message_id": station.message_id, "holding": station.holding,

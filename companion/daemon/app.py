@@ -15,6 +15,7 @@ import math
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -163,8 +164,12 @@ def _align_with_autopilot(link: AutopilotLink, ltp: LocalTangentPlane, timeout_s
     raise StartupError(f"no telemetry from the autopilot within {timeout_s} s")
 
 
-def build_daemon(settings: CompanionSettings) -> Daemon:
-    """Build the daemon (see the module docstring); :class:`InputError` for bad settings."""
+def build_daemon(settings: CompanionSettings, *, before_join: Callable[[], None] | None = None) -> Daemon:
+    """Build the daemon (see the module docstring); :class:`InputError` for bad settings.
+
+    On the lock-step clock ``before_join`` is called once everything else is built, just before
+    joining: the master releases no one before every participant has joined, so whoever starts
+    the daemon must hear that it is ready before the join blocks."""
     logging.basicConfig(level=settings.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     scenario = load_scenario(settings.scenario)
     try:
@@ -202,6 +207,8 @@ def build_daemon(settings: CompanionSettings) -> Daemon:
         reactors = _reactors(settings, scenario, link, ground, bus)
         clock: Clock
         if bus is not None and settings.clock == "lockstep":
+            if before_join is not None:
+                before_join()
             clock = LockstepClockParticipant(bus, f"companion.{uav.id}")
         else:
             clock = _align_with_autopilot(link, scenario.ltp, settings.telemetry_timeout_s,

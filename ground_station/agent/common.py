@@ -3,9 +3,9 @@
 Reactors, in tick order: telemetry (``state.<uav>``), nodes (``nodes``), base station
 (``base.data``), planner (``plan``), one uplink per UAV (``mission.<uav>``), which takes the
 compact path and thins the telemetry on an Iridium-class link (the scenario UAV's ``link``,
-:mod:`ground_station.uplink.link_class`). The agent never waits for a deliberation past its
-latency (``deliberation_wait_s = 0``): the fleet flies on while the planner thinks, as it
-would in the air.
+:mod:`ground_station.uplink.link_class`). The agent never waits for an upload past its latency
+(it needs the vehicles to answer, so the fleet flies on meanwhile); it waits for the planner
+past its latency only as ``CommonAgentSettings.planner_wait_s`` says.
 """
 
 from __future__ import annotations
@@ -42,6 +42,12 @@ class CommonAgentSettings:
     a UAV without a position fix for ``lost_after_s`` (mission time) is lost;
     ``loiter_radius_m`` is the autopilots' loiter radius (``AMPE_LOIT_RAD``), which the
     holding points of UAVs done with their missions are spaced for (:mod:`~ground_station.uplink.holding`).
+
+    ``planner_wait_s`` is how long (wall seconds) a tick waits for a planner still running at
+    its latency: ``0`` in real time (the fleet flies on, as it would in the air, and the plan is
+    collected at the first tick after it is done); ``None`` on the lock-step clock, which then
+    waits for the planner, so a plan always comes ``planner_latency_ticks`` after it started,
+    whatever the machine's speed.
     """
 
     period_s: float = 1.0
@@ -52,6 +58,7 @@ class CommonAgentSettings:
     acceptance_radius_m: float = 20.0
     lost_after_s: float = 30.0
     loiter_radius_m: float = 80.0
+    planner_wait_s: float | None = 0.0
     thresholds: ReplanThresholds = field(default_factory=ReplanThresholds)
     uplink: UplinkSettings = field(
         default_factory=lambda: UplinkSettings(rto=RtoSettings(initial_rtt_s=0.2, floor_s=0.05))
@@ -131,6 +138,7 @@ class CommonAgent:
             reactors=[self.telemetry, self.nodes, self.base, self.planner, *self.uplinks.values()],
             start_s=start_s,
             deliberation_wait_s=0.0,
+            deliberation_waits_s={self.planner.name: settings.planner_wait_s},
         )
 
     def step(self) -> int:

@@ -9,17 +9,18 @@ Step by step:
    vehicle will listen on, and put the emulator's delays and rates on mission time (see
    :mod:`ground_station.run.link_control`); make the run's signing key (``keys/link.key``);
 3. open a zenoh router on loopback;
-4. start ``ampe-sim run`` hosting every UAV of the scenario at the real-time factor, its
-   world (node positions, the short-range radio) connected to the router; the vehicles'
-   ground-station failsafe continues the mission (a data-collection mission flies out of
-   radio range, and must survive the ground station going down);
+4. start the lock-step clock's master (see "The clock" below) and ``ampe-sim run`` hosting
+   every UAV of the scenario, its world (node positions, the short-range radio) connected to
+   the router; the vehicles' ground-station failsafe continues the mission (a data-collection
+   mission flies out of radio range, and must survive the ground station going down);
 5. start one companion daemon per UAV (``ampe-companion run``, :data:`COMPANION_PROGRAM`) on
-   its vehicle's companion link, with the router and the real-time factor; the companions
-   build their NMPC side by side and say ready once aligned with their autopilot's clock.
+   its vehicle's companion link, with the router and the clock; the companions build their
+   NMPC side by side and say ready (on the wall clock, once aligned with their autopilot's).
    Each takes the plan's timing the uplink sends after an upload, verifies the mission and
    flies it in GUIDED; the vehicle flies the mission in AUTO whenever its companion lets go;
-6. open the ground station (:class:`~ground_station.run.station.Station`: signed MAVLink
-   links logged to ``tlogs/<uav>.tlog``, its zenoh session, the data ledger ``ledger.jsonl``,
+6. open the ground station (:class:`~ground_station.run.station.Station`, the clock's last
+   participant: signed MAVLink links logged to ``tlogs/<uav>.tlog``, its zenoh session, the
+   data ledger ``ledger.jsonl``,
    the base radio endpoint, the common agent), wait for every vehicle's first position,
    align mission time to it and tick the agent (telemetry, nodes, base station, planner,
    uplink reactors) until the mission is complete (every node collected, every UAV at the
@@ -36,16 +37,25 @@ SIGKILL; the station started again here recovers from the run folder and the veh
 (their link emulator and companion killed: the ground station hears nothing more of them,
 and the vehicle's data goes down with it).
 
-Why a real-time factor and not the lock-step clock: ``ampe-sim`` paces itself on the wall
-clock and ``ampe-link`` delays frames in wall time; neither joins the lock-step clock of
-:mod:`protocol.clock` yet. The run therefore goes ``real_time_factor`` times faster than
-real time on the wall clock, with the links rescaled so their latency and bandwidth are
-honest in mission seconds. What this cannot make honest is computation: the planner's wall
-time counts ``real_time_factor`` times over in mission time (as in the thesis' ch. 9).
+The clock (``FlySettings.clock``). ``lockstep`` (the default): one
+:class:`~protocol.clock.LockstepClockMaster` here, paced at the real-time factor, and ``ampe-sim``,
+every companion and the ground station as its participants (``sim``, ``companion.<uav>``,
+``station``). Nothing moves until all of them have joined, the simulator never falls behind the
+companions' or the station's mission time, and a machine too slow for the factor slows the
+mission clock instead of the simulator lagging it. The planner's wall time does not count in
+mission time: its plan is collected ``planner_latency_ticks`` after it started, the clock
+waiting for it if it overran (``CommonAgentSettings.planner_wait_s``). ``wall``: the simulator
+paces itself at the real-time factor and the station and companions count mission time on the
+wall clock scaled by it; the planner's wall time then counts ``real_time_factor`` times over
+(as in the thesis' ch. 9). Either way ``ampe-link`` delays frames in wall time and the
+vehicles' mission-protocol timers are wall timers, so the links are rescaled by the factor to be
+honest in mission seconds: on the lock-step clock, only while it keeps its pace
+(:attr:`FlyRun.pace_01` reports how far it did).
 """
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import logging
@@ -65,14 +75,21 @@ from typing import Any
 from ground_station.agent.common import CommonAgent, CommonAgentSettings
 from ground_station.ledger import DataLedger
 from ground_station.run.children import Child, ChildError, ChildGroup
-from ground_station.run.clock import ScaledWallClock
+from ground_station.run.clock import LockstepMissionClock, MissionClock, ScaledWallClock
 from ground_station.run.custody import node_custody_from_events
 from ground_station.run.link_control import LinkControlError, link_stats, scale_to_mission_time
 from ground_station.run.ports import HeldUdpBlocks, free_tcp_port
 from ground_station.run.station import Recovery, Station, StationError, StationWiring
 from ground_station.run.station_process import MODULE as STATION_MODULE
-from ground_station.run.station_process import StationProcessConfig, write_config
+from ground_station.run.station_process import STATION_PARTICIPANT, StationProcessConfig, write_config
 from protocol.bus import ZenohBus, ZenohSettings
+from protocol.clock import (
+    ClockError,
+    ClockStopped,
+    LockstepClockMaster,
+    LockstepClockParticipant,
+    LockstepSettings,
+)
 from protocol.errors import InputError
 from protocol.mavlink import generate_key_file
 from protocol.scenario import Scenario, load_scenario
@@ -90,6 +107,15 @@ COMPANION_PROGRAM = "ampe-companion"
 STATION_PROCESS_START_S = 30.0
 """Wall seconds the ground station's own process may take to start, on top of the first fix."""
 COMPANION_READY_TIMEOUT_S = 120.0  # it builds its NMPC first (and compiles it on a cold cache)
+SIM_STEP_S = 0.02
+"""ampe-sim's step (its default), the lock-step clock's grid."""
+SIM_PARTICIPANT = "sim"
+LOCKSTEP_PARTICIPANT_TIMEOUT_S = 30.0
+"""Wall seconds a released participant may hold the lock-step clock before it is dropped: more
+than the station needs to wait for its planner (its budget is far less)."""
+CLOCK_STOP_EXIT_S = 10.0
+"""Wall seconds the lock-step participants get to end on the clock's stop before the SIGTERM."""
+CLOCKS = ("lockstep", "wall")
 COMPANION_SETPOINT_RATE_HZ = 20.0
 """The companions' agent tick and setpoint rate, in mission time: the lowest they accept. At a
 real-time factor of 10 that is still 200 ticks per wall second each; at their 40 Hz default two
@@ -117,6 +143,7 @@ class FlySettings:
 
     out_dir: Path
     real_time_factor: float = 10.0
+    clock: str = "lockstep"  # one of CLOCKS (see the module docstring)
     until_s: float | None = None
     seed: int | None = None
     first_fix_timeout_s: float = 20.0
@@ -147,6 +174,7 @@ class FlyRun:
     recoveries: list[Recovery] = field(default_factory=list)  # what each restart recovered
     uavs_lost: dict[str, float] = field(default_factory=dict)  # UAV -> mission time it was lost
     node_custody: dict[str, Any] | None = None  # each node's custody, as ampe-sim said at its end
+    pace_01: float | None = None  # lock-step clock: its mission time over real_time_factor x wall time
 
 
 RUN_CLAIM_FILE = "run.pid"
@@ -209,11 +237,14 @@ def vehicle_link_params(real_time_factor: float) -> list[str]:
     ]
 
 
-def agent_settings_for(scenario: Scenario, real_time_factor: float) -> CommonAgentSettings:
+def agent_settings_for(
+    scenario: Scenario, real_time_factor: float, *, lockstep: bool = False
+) -> CommonAgentSettings:
     """Agent settings for a run at ``real_time_factor``.
 
     The planner's latency is half a replan period of mission time, and it may compute for
-    60 % of that (in wall seconds, the rest is margin for the collection tick).
+    60 % of that (in wall seconds, the rest is margin for the collection tick). On the
+    lock-step clock a tick waits for a planner that overran (see the module docstring).
     """
     period_s = 1.0
     latency_mission_s = 0.5 * scenario.planner.replan_period_s
@@ -223,6 +254,7 @@ def agent_settings_for(scenario: Scenario, real_time_factor: float) -> CommonAge
         planner_budget_wall_s=budget_wall_s,
         planner_latency_ticks=max(1, math.ceil(latency_mission_s / period_s)),
         acceptance_radius_m=2.0 * scenario.planner.d_wp_m,
+        planner_wait_s=None if lockstep else 0.0,
     )
 
 
@@ -233,6 +265,9 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
         raise InputError(
             "command line", "--real-time-factor", f"must be > 0, got {settings.real_time_factor}"
         )
+    if settings.clock not in CLOCKS:
+        raise InputError("command line", "--clock", f"{settings.clock!r} is not one of {', '.join(CLOCKS)}")
+    lockstep = settings.clock == "lockstep"
     _check_faults(scenario, settings.faults)
     until_s = scenario.scenario.duration_s if settings.until_s is None else settings.until_s
     kill_at_s = settings.faults.kill_station_at_s
@@ -249,8 +284,10 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
     root.setLevel(logging.INFO)
     children = ChildGroup()
     bus: ZenohBus | None = None
-    clock: ScaledWallClock | None = None
+    master: LockstepClockMaster | None = None
+    clock: MissionClock | None = None
     wall0 = time.monotonic()
+    loop_wall0 = math.nan
     previous_sigterm = signal.signal(signal.SIGTERM, _raise_interrupt)
     # ampe-sim's ports, held until it starts (the link emulators start first and bind port 0).
     vehicle_ports = HeldUdpBlocks(2, len(scenario.uavs), SIM_PORT_STRIDE)
@@ -288,6 +325,8 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
             ground_ports[uav.id] = int(relay.ready["ground_port"])
         zenoh_endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
         bus = ZenohBus.open(ZenohSettings(mode="router", listen_endpoints=(zenoh_endpoint,)))
+        if lockstep:
+            master = _start_master(bus, scenario, rtf, settings.first_fix_timeout_s)
         vehicle_ports.release()
         sim = children.start(
             "sim",
@@ -302,8 +341,7 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
                 str(gcs_port),
                 "--companion-port",
                 str(companion_port),
-                "--speed",
-                f"{rtf:g}",
+                *(["--fast", "--lockstep", SIM_PARTICIPANT] if lockstep else ["--speed", f"{rtf:g}"]),
                 "--duration-s",
                 f"{until_s + 60.0:g}",
                 *[a for param in vehicle_link_params(rtf) for a in ("--param", param)],
@@ -323,7 +361,10 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
                 raise FlyError(
                     f"ampe-sim gave {uav.id} system id {announced.get(uav.id)}, expected {SIM_SYSID_BASE + k}"
                 )
-        _start_companions(children, scenario_path, sim.ready["vehicles"], zenoh_endpoint, rtf, out)
+        _start_companions(
+            children, scenario_path, sim.ready["vehicles"], zenoh_endpoint, out,
+            ["--clock", "lockstep"] if lockstep else ["--time-scale", f"{rtf:g}"],
+        )
         run.children = [c.name for c in children.children]
         wiring = StationWiring(
             ground_ports=ground_ports,
@@ -331,7 +372,7 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
             key_path=key_path,
             zenoh_endpoint=zenoh_endpoint,
         )
-        agent_settings = settings.agent or agent_settings_for(scenario, rtf)
+        agent_settings = settings.agent or agent_settings_for(scenario, rtf, lockstep=lockstep)
         if settings.faults.kill_station_at_s is None:
             station, clock = Station.open(
                 scenario,
@@ -339,6 +380,7 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
                 out,
                 settings=agent_settings,
                 first_fix_timeout_s=settings.first_fix_timeout_s,
+                clock=None if bus is None or master is None else _join_as_station(bus, rtf),
                 real_time_factor=rtf,
             )
             run.started_s = station.agent.next_tick_s
@@ -351,8 +393,9 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
                 real_time_factor=rtf,
                 first_fix_timeout_s=settings.first_fix_timeout_s,
                 until_s=until_s,
+                lockstep=lockstep,
             )
-            clock = _station_process_until_killed(run, children, config)
+            clock = _station_process_until_killed(run, children, config, bus, master)
             station, _ = Station.open(
                 scenario,
                 wiring,
@@ -365,7 +408,8 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
             if station.recovery is not None:
                 run.recoveries.append(station.recovery)
         run.station, run.agent, run.ledger = station, station.agent, station.ledger
-        run.end_reason = _fly_loop(run, clock, children, sim, until_s, on_tick)
+        loop_wall0 = time.monotonic()
+        run.end_reason = _fly_loop(run, clock, children, sim, until_s, on_tick, master)
     except KeyboardInterrupt:
         run.end_reason = "interrupted"
     except ChildError as exc:
@@ -379,6 +423,9 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
             if clock is not None:
                 run.ended_s = clock.now_s()
                 clock.interrupt()
+                if master is not None and math.isfinite(loop_wall0):
+                    mission_s = run.ended_s - run.started_s
+                    run.pace_01 = mission_s / (rtf * max(time.monotonic() - loop_wall0, 1e-9))
             for uav_id, child in _links_of(children):
                 try:
                     run.link_stats[uav_id] = link_stats(int(child.ready["control_port"]))
@@ -387,10 +434,20 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
             if run.station is not None and not run.station.closed:
                 run.endpoint_stats = run.station.endpoint_stats()
                 run.station.close()
+            if isinstance(clock, LockstepMissionClock):
+                clock.close()
+            if master is not None:
+                # Stopped before the children are: each ends its run on the clock's stop (the
+                # simulator then reports the nodes' custody) instead of waiting to be released.
+                master.stop()
+                master.join(timeout_s=10.0)
+                _await_own_exits(children, CLOCK_STOP_EXIT_S)
             children.stop_all()
             run.companions = _companion_outcomes(children, out, scenario.companion.controller)
             sim_events = next((c.events for c in children.children if c.name == "sim"), [])
             run.node_custody = node_custody_from_events(sim_events)
+            if master is not None:
+                master.close()
             if bus is not None:
                 bus.close()
             run.wall_s = time.monotonic() - wall0
@@ -402,17 +459,49 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
     return run
 
 
+def _start_master(bus: ZenohBus, scenario: Scenario, real_time_factor: float,
+                  first_fix_timeout_s: float) -> LockstepClockMaster:
+    """The run's lock-step clock, on ampe-sim's step, paced at ``real_time_factor``: time moves
+    once the simulator, every companion and the station have joined (the companions build
+    their NMPC first, and the station joins after them)."""
+    expected = (SIM_PARTICIPANT, *[f"companion.{u.id}" for u in scenario.uavs], STATION_PARTICIPANT)
+    master = LockstepClockMaster(
+        bus,
+        LockstepSettings(
+            step_s=SIM_STEP_S,
+            real_time_factor=real_time_factor,
+            participant_timeout_s=LOCKSTEP_PARTICIPANT_TIMEOUT_S,
+            expected_participants=expected,
+            start_timeout_s=COMPANION_READY_TIMEOUT_S + first_fix_timeout_s + STATION_PROCESS_START_S,
+            stop_when_empty=False,
+        ),
+        on_drop=lambda d: _log.warning("lock-step clock dropped %s at %.2f s", d.participant_id, d.t_s),
+    )
+    master.start()
+    return master
+
+
+def _join_as_station(bus: ZenohBus, real_time_factor: float) -> LockstepMissionClock:
+    """The ground station's participant of the run's lock-step clock (joined: the call returns
+    once the master has released it)."""
+    participant = LockstepClockParticipant(
+        bus, STATION_PARTICIPANT, join_timeout_s=COMPANION_READY_TIMEOUT_S + STATION_PROCESS_START_S
+    )
+    return LockstepMissionClock(participant, real_time_factor)
+
+
 def _start_companions(
     children: ChildGroup,
     scenario_path: Path,
     vehicles: list[dict[str, Any]],
     zenoh_endpoint: str,
-    real_time_factor: float,
     out: Path,
+    clock_args: list[str],
 ) -> None:
     """One ``ampe-companion run`` per vehicle ``ampe-sim`` announced, on its companion port,
-    started side by side (each builds its NMPC before it says ready; the simulator runs
-    meanwhile, and mission time starts only once all of them are up)."""
+    on the clock ``clock_args`` give it, started side by side (each builds its NMPC before it
+    says ready; on the wall clock the simulator runs meanwhile, and mission time starts only
+    once all of them are up)."""
     (out / "companions").mkdir(exist_ok=True)
 
     def start(vehicle: dict[str, Any]) -> Child:
@@ -432,8 +521,7 @@ def _start_companions(
                 f"udp:127.0.0.1:{vehicle['companion_port']}",
                 "--zenoh",
                 zenoh_endpoint,
-                "--time-scale",
-                f"{real_time_factor:g}",
+                *clock_args,
                 "--setpoint-rate-hz",
                 f"{COMPANION_SETPOINT_RATE_HZ:g}",
                 "--state-dir",
@@ -476,6 +564,17 @@ def _companion_outcomes(children: ChildGroup, out: Path, controller: str) -> dic
     return outcomes
 
 
+def _await_own_exits(children: ChildGroup, timeout_s: float) -> None:
+    """Wait (``timeout_s`` in all) for the simulator and the companions, which end their runs
+    when the lock-step clock stops, to exit by themselves: a SIGTERM that reaches a process
+    already past its own shutdown kills it with no exit code to show for a clean end."""
+    deadline_s = time.monotonic() + timeout_s
+    for child in children.children:
+        if child.name == "sim" or child.name.startswith("companion-"):
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                child.proc.wait(timeout=max(0.0, deadline_s - time.monotonic()))
+
+
 def _raise_interrupt(_signum: int, _frame: object) -> None:
     raise KeyboardInterrupt
 
@@ -515,23 +614,33 @@ def _check_faults(scenario: Scenario, faults: FaultSettings) -> None:
         raise InputError("command line", "--restart-after", f"must be >= 0, got {faults.restart_after_s}")
 
 
-def _lose_uav(run: FlyRun, children: ChildGroup, uav_id: str, t_s: float) -> None:
+def _lose_uav(
+    run: FlyRun, children: ChildGroup, uav_id: str, t_s: float, master: LockstepClockMaster | None
+) -> None:
     """The UAV is lost for good: its link emulator and companion are killed, so the ground
-    station hears nothing more of it and what its companion holds goes down with it."""
+    station hears nothing more of it and what its companion holds goes down with it (and the
+    lock-step clock no longer waits for that companion)."""
     for child in children.children:
         if child.name in (f"link-{uav_id}", f"companion-{uav_id}"):
             child.kill()
+    if master is not None:
+        master.remove(f"companion.{uav_id}")
     run.uavs_lost[uav_id] = t_s
     _log.warning("fault: %s lost for good at %.1f s", uav_id, t_s)
 
 
 def _station_process_until_killed(
-    run: FlyRun, children: ChildGroup, config: StationProcessConfig
-) -> ScaledWallClock:
+    run: FlyRun,
+    children: ChildGroup,
+    config: StationProcessConfig,
+    bus: ZenohBus | None,
+    master: LockstepClockMaster | None,
+) -> MissionClock:
     """The ground station in its own process (:mod:`ground_station.run.station_process`) from the
     start until the fault: killed by SIGKILL ``kill_station_at_s`` in (UAVs due to be lost
     before then are lost on time meanwhile), then ``restart_after_s`` of mission time with no
-    station at all. Returns the run's mission clock, rebuilt from the one the process announced."""
+    station at all. Returns the run's mission clock for the restarted station: rebuilt from the
+    one the process announced, or, on the lock-step clock, this process joined in its place."""
     faults = run.settings.faults
     assert faults.kill_station_at_s is not None  # the caller's condition
     config_path = config.run_dir / "station" / "process.json"
@@ -543,39 +652,54 @@ def _station_process_until_killed(
         ready_timeout_s=config.first_fix_timeout_s + STATION_PROCESS_START_S,
     )
     run.children.append(child.name)
-    origin = child.ready["clock"]
-    clock = ScaledWallClock(
-        float(origin["real_time_factor"]), now_s=float(origin["t0_s"]), epoch_s=float(origin["epoch_s"])
-    )
+    rtf = config.real_time_factor
+    now_s: Any  # the mission time while no participant of this process holds the clock
+    if master is None:
+        origin = child.ready["clock"]
+        wall_clock = ScaledWallClock(
+            float(origin["real_time_factor"]), now_s=float(origin["t0_s"]), epoch_s=float(origin["epoch_s"])
+        )
+        now_s = wall_clock.now_s
+    else:
+        now_s = master.now_s
     run.started_s = float(child.ready["next_tick_s"])
     kill_s = run.started_s + faults.kill_station_at_s
     due = sorted((run.started_s + at_s, uav_id) for uav_id, at_s in faults.lose_uavs.items())
     for at_s, uav_id in [*[d for d in due if d[0] < kill_s], (kill_s, None)]:
-        try:
-            child.proc.wait(timeout=max(0.0, (at_s - clock.now_s()) / clock.real_time_factor))
-        except subprocess.TimeoutExpired:
-            pass
-        else:
+        while (left_s := at_s - now_s()) > 0.0:
+            try:
+                child.proc.wait(timeout=left_s / rtf)
+            except subprocess.TimeoutExpired:
+                continue
             raise FlyError(
                 f"the ground station's process ended with code {child.proc.returncode} before the fault "
                 f"at {kill_s:.1f} s: see {child.log_path}"
             )
         if uav_id is not None:
-            _lose_uav(run, children, uav_id, clock.now_s())
+            _lose_uav(run, children, uav_id, now_s(), master)
     child.kill()
-    run.station_crashes.append(clock.now_s())
-    _log.warning("fault: ground station process %d killed (SIGKILL) at %.1f s", child.proc.pid, clock.now_s())
+    if master is not None:
+        master.remove(STATION_PARTICIPANT)
+    run.station_crashes.append(now_s())
+    _log.warning("fault: ground station process %d killed (SIGKILL) at %.1f s", child.proc.pid, now_s())
+    clock: MissionClock
+    if master is None:
+        clock = wall_clock
+    else:
+        assert bus is not None  # the master runs on it
+        clock = _join_as_station(bus, rtf)
     clock.sleep_until(run.station_crashes[-1] + faults.restart_after_s)
     return clock
 
 
 def _fly_loop(
     run: FlyRun,
-    clock: ScaledWallClock,
+    clock: MissionClock,
     children: ChildGroup,
     sim: Child,
     until_s: float,
     on_tick: Any,
+    master: LockstepClockMaster | None,
 ) -> str:
     station = run.station
     assert station is not None  # invariant: fly() opened it
@@ -586,10 +710,15 @@ def _fly_loop(
         t_s = station.agent.next_tick_s
         if t_s > until_s:
             return f"reached {until_s:g} s of mission time"
-        clock.sleep_until(t_s)
+        try:
+            clock.sleep_until(t_s)
+        except ClockStopped as stopped:
+            return f"the lock-step clock stopped: {stopped.reason}"
+        except ClockError as exc:  # this station was dropped: it held the clock too long
+            return str(exc)
         for uav_id, at_s in list(to_lose.items()):
             if t_s >= at_s:
-                _lose_uav(run, children, uav_id, clock.now_s())
+                _lose_uav(run, children, uav_id, clock.now_s(), master)
                 del to_lose[uav_id]
         station.step()
         if on_tick is not None:

@@ -116,6 +116,9 @@ def build_summary(run: FlyRun) -> dict[str, Any]:
         "scenario_file": str(run.scenario_path),
         "planner": sc.planner.method,
         "real_time_factor": run.settings.real_time_factor,
+        "clock": run.settings.clock,
+        # lock-step clock: mission time over real_time_factor x wall time, while the agent ticked
+        "clock_pace_01": None if run.pace_01 is None else round(run.pace_01, 3),
         "end_reason": run.end_reason,
         "wall_s": round(run.wall_s, 3),
         "mission_start_s": _finite(run.started_s),

@@ -52,7 +52,7 @@ from ground_station.agent.planner import PLAN_PREDICATE, PLAN_TIMELINE
 from ground_station.agent.telemetry import UavTelemetry
 from ground_station.ledger import DataLedger
 from ground_station.run import station_state
-from ground_station.run.clock import ScaledWallClock
+from ground_station.run.clock import MissionClock, ScaledWallClock
 from ground_station.run.station_state import HeldMission, StationState
 from ground_station.uplink import TransferReport
 from ground_station.uplink.link_class import link_class
@@ -68,6 +68,11 @@ _log = logging.getLogger(__name__)
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER
 GCS_SIGNING_LINK_ID = 0
+
+
+VEHICLE_POLL_WALL_S = 0.05
+"""While the station waits on the vehicles (their first fixes, a restart's mission downloads):
+the wall seconds between two looks."""
 
 
 class StationError(RuntimeError):
@@ -132,11 +137,13 @@ class Station:
         *,
         settings: CommonAgentSettings,
         first_fix_timeout_s: float,
-        clock: ScaledWallClock | None = None,
+        clock: MissionClock | None = None,
         real_time_factor: float = 1.0,
         recover: bool = False,
-    ) -> tuple[Station, ScaledWallClock]:
-        """Open the station; without ``clock``, mission time starts at the vehicles' latest fix."""
+    ) -> tuple[Station, MissionClock]:
+        """Open the station; without ``clock``, mission time starts at the vehicles' latest fix
+        (a :class:`ScaledWallClock` at ``real_time_factor``). A given clock must be moving (the
+        lock-step clock, or a restarted station's): the first fixes are awaited on it."""
         links = _open_links(scenario, wiring, run_dir)
         bus: ZenohBus | None = None
         ledger: DataLedger | None = None
@@ -146,7 +153,7 @@ class Station:
             wait_s = first_fix_timeout_s
             if recover and clock is not None:
                 wait_s = min(wait_s, settings.lost_after_s / clock.real_time_factor)
-            fresh = _fresh_telemetry(scenario, links, wait_s, all_needed=not recover)
+            fresh = _fresh_telemetry(scenario, links, wait_s, all_needed=not recover, clock=clock)
             first_s = max(t.t_s for t in fresh.values() if _complete(t))
             if clock is None:
                 clock = ScaledWallClock(real_time_factor, now_s=first_s)
@@ -179,7 +186,7 @@ class Station:
         station = cls(run_dir, agent, links, bus, ledger, radio)
         if recover:
             silent = sorted(u for u, t in fresh.items() if not _complete(t))
-            station.recovery = station._recover(clock.now_s(), silent)
+            station.recovery = station._recover(clock, silent)
         return station, clock
 
     # --- running ------------------------------------------------------------------------------
@@ -219,7 +226,8 @@ class Station:
 
     # --- recovery -----------------------------------------------------------------------------
 
-    def _recover(self, now_s: float, silent: list[str]) -> Recovery:
+    def _recover(self, clock: MissionClock, silent: list[str]) -> Recovery:
+        now_s = clock.now_s()
         loaded = station_state.load(self.run_dir)
         agent = self.agent
         deliveries = len(self.ledger.deliveries())
@@ -249,9 +257,12 @@ class Station:
                 agent.fleet.observe_uav(fix, mode="?", mission_seq=-1, mission_state=0)
         uav_ids = [u for u in agent.uplinks if u not in silent]
         with ThreadPoolExecutor(max_workers=len(uav_ids)) as pool:
-            downloads = dict(
-                zip(uav_ids, pool.map(lambda u: agent.uplinks[u].client.download(), uav_ids), strict=True)
-            )
+            futures = {u: pool.submit(agent.uplinks[u].client.download) for u in uav_ids}
+            # The downloads need the vehicles to answer: the clock moves on meanwhile (a lock-step
+            # clock would otherwise hold the simulator until this station is done).
+            while not all(f.done() for f in futures.values()):
+                clock.sleep_until(clock.now_s() + VEHICLE_POLL_WALL_S * clock.real_time_factor)
+            downloads = {u: f.result() for u, f in futures.items()}
         current = agent.planner.current
         for uav_id in uav_ids:
             uplink = agent.uplinks[uav_id]
@@ -354,11 +365,19 @@ def _complete(t: UavTelemetry) -> bool:
 
 
 def _fresh_telemetry(
-    scenario: Scenario, links: dict[str, UavLink], timeout_s: float, *, all_needed: bool
+    scenario: Scenario,
+    links: dict[str, UavLink],
+    timeout_s: float,
+    *,
+    all_needed: bool,
+    clock: MissionClock | None = None,
 ) -> dict[str, UavTelemetry]:
     """Heartbeat every link until each vehicle has reported its position and its mission item
     (for ``timeout_s`` wall at most: then at least one must have, or all if ``all_needed``);
-    the telemetry so folded (the agent's telemetry reactor starts from the next messages)."""
+    the telemetry so folded (the agent's telemetry reactor starts from the next messages).
+
+    Between rounds it waits on each link for its next message, or, given a ``clock``, on that
+    clock: a lock-step clock does not move (nor does the simulator) while the station runs."""
     deadline = time.monotonic() + timeout_s
     seen = {
         u.id: UavTelemetry(
@@ -378,7 +397,10 @@ def _fresh_telemetry(
             break
         for uav_id, link in links.items():
             link.send(link.endpoint.mav.heartbeat_encode(6, 8, 0, 0, 4))  # GCS, no autopilot, active
-            link.wait_received(link.received + 1, 0.05)
+            if clock is None:
+                link.wait_received(link.received + 1, VEHICLE_POLL_WALL_S)
             for msg in link.drain_telemetry():
                 seen[uav_id].apply(msg, scenario.ltp)
+        if clock is not None:
+            clock.sleep_until(clock.now_s() + VEHICLE_POLL_WALL_S * clock.real_time_factor)
     return seen

@@ -9,10 +9,12 @@ folder and the vehicles.
 
 The config file (JSON, :class:`StationProcessConfig`) says where the station connects and how
 its agent runs. The process opens a fresh :class:`~ground_station.run.station.Station` (mission
-time aligned to the vehicles' latest fix), prints one JSON line ``{"event": "ready", "clock":
+time aligned to the vehicles' latest fix, or, with ``lockstep``, the run's lock-step clock
+joined as :data:`STATION_PARTICIPANT`), prints one JSON line ``{"event": "ready", "clock":
 {"real_time_factor", "t0_s", "epoch_s"}, "next_tick_s"}`` on stdout (the parent rebuilds the
-same mission clock from it: the monotonic clock is the machine's), then ticks the agent until
-``until_s`` of mission time or SIGTERM, closes the station and prints ``{"event": "stopped"}``.
+same mission clock from it: the monotonic clock is the machine's; no ``clock`` on the lock-step
+clock), then ticks the agent until ``until_s`` of mission time, SIGTERM or the lock-step clock's
+stop, closes the station and prints ``{"event": "stopped"}``.
 A bad config file is one line on stderr naming the file, field and reason, exit code 2.
 """
 
@@ -31,11 +33,16 @@ from types import FrameType
 from pydantic import TypeAdapter, ValidationError
 
 from ground_station.agent.common import CommonAgentSettings
+from ground_station.run.clock import LockstepMissionClock, ScaledWallClock
 from ground_station.run.station import Station, StationError, StationWiring
+from protocol.bus import ZenohBus, ZenohSettings
+from protocol.clock import ClockStopped, LockstepClockParticipant
 from protocol.errors import InputError
 from protocol.scenario import load_scenario
 
 MODULE = "ground_station.run.station_process"
+STATION_PARTICIPANT = "station"  # its id on the run's lock-step clock (ampe fly's)
+JOIN_TIMEOUT_S = 60.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -49,6 +56,7 @@ class StationProcessConfig:
     real_time_factor: float
     first_fix_timeout_s: float
     until_s: float
+    lockstep: bool = False  # join the run's lock-step clock as its station participant
 
 
 _CONFIG_ADAPTER: TypeAdapter[StationProcessConfig] = TypeAdapter(StationProcessConfig)
@@ -76,12 +84,23 @@ def read_config(path: Path) -> StationProcessConfig:
 def run(config: StationProcessConfig) -> None:
     """Open the station, announce its clock, tick until ``until_s`` or SIGTERM, close it."""
     scenario = load_scenario(config.scenario_path)
+    clock_bus: ZenohBus | None = None
+    given: LockstepMissionClock | None = None
+    if config.lockstep:
+        clock_bus = ZenohBus.open(
+            ZenohSettings(mode="client", connect_endpoints=(config.wiring.zenoh_endpoint,))
+        )
+        given = LockstepMissionClock(
+            LockstepClockParticipant(clock_bus, STATION_PARTICIPANT, join_timeout_s=JOIN_TIMEOUT_S),
+            config.real_time_factor,
+        )
     station, clock = Station.open(
         scenario,
         config.wiring,
         config.run_dir,
         settings=config.settings,
         first_fix_timeout_s=config.first_fix_timeout_s,
+        clock=given,
         real_time_factor=config.real_time_factor,
     )
     stopping = False
@@ -92,16 +111,26 @@ def run(config: StationProcessConfig) -> None:
         clock.interrupt()
 
     signal.signal(signal.SIGTERM, on_sigterm)
-    clock_origin = {"real_time_factor": clock.real_time_factor, "t0_s": clock.t0_s, "epoch_s": clock.epoch_s}
-    print(json.dumps({"event": "ready", "clock": clock_origin, "next_tick_s": station.agent.next_tick_s}),
-          flush=True)
+    ready: dict[str, object] = {"event": "ready", "next_tick_s": station.agent.next_tick_s}
+    if isinstance(clock, ScaledWallClock):
+        ready["clock"] = {
+            "real_time_factor": clock.real_time_factor, "t0_s": clock.t0_s, "epoch_s": clock.epoch_s
+        }
+    print(json.dumps(ready), flush=True)
     try:
         while not stopping and (t_s := station.agent.next_tick_s) <= config.until_s:
-            clock.sleep_until(t_s)
+            try:
+                clock.sleep_until(t_s)
+            except ClockStopped:
+                break
             if not stopping:
                 station.step()
     finally:
         station.close()
+        if given is not None:
+            given.close()
+        if clock_bus is not None:
+            clock_bus.close()
     print(json.dumps({"event": "stopped", "t_s": clock.now_s()}), flush=True)
 
 

@@ -18,7 +18,9 @@ deliberation still running at its deadline has *overrun*: the agent waits for it
 ``deliberation_wait_s`` wall seconds (``None``: as long as it takes, which together with a
 simulation clock keeps runs deterministic; ``0``: not at all, real-time behaviour); past
 that, the overrun is reported (log, :attr:`Agent.overruns`, ``on_overrun``) and the result
-is collected at the first tick after it arrives.
+is collected at the first tick after it arrives. ``deliberation_waits_s`` sets that wait per
+reactor name: a pure computation (a planner) may hold a simulation clock while a deliberation
+that needs the world to move on (an upload to a simulated vehicle) must not.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ import concurrent.futures
 import dataclasses
 import logging
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 from protocol.clock import Clock
@@ -71,6 +73,7 @@ class Agent:
 
     def __init__(self, name: str, clock: Clock, *, period_s: float, reactors: Sequence[Reactor],
                  start_s: float | None = None, deliberation_wait_s: float | None = 0.0,
+                 deliberation_waits_s: Mapping[str, float | None] | None = None,
                  on_overrun: Callable[[DeliberationOverrun], None] | None = None) -> None:
         self.name = validate_id("agent", name)
         if not period_s > 0:
@@ -79,10 +82,14 @@ class Agent:
         self.period_s = period_s
         self.start_s = clock.now_s() if start_s is None else start_s
         self._deliberation_wait_s = deliberation_wait_s
+        self._deliberation_waits_s = dict(deliberation_waits_s or {})
         self._on_overrun = on_overrun
         self._reactors = tuple(reactors)
         self._timelines = self._build_timelines(self._reactors)
         self._reactor_by_name = {r.name: r for r in self._reactors}
+        unknown = sorted(set(self._deliberation_waits_s) - set(self._reactor_by_name))
+        if unknown:
+            raise ValueError(f"agent {name!r}: deliberation_waits_s names no reactor: {unknown}")
         self._outbox: list[tuple[str, Reactor, Token]] = []
         self._in_flight: dict[str, _InFlight] = {}
         self._overruns: list[DeliberationOverrun] = []
@@ -202,7 +209,7 @@ class Agent:
                 continue
             if not job.future.done() and job.overrun_index is None:
                 try:
-                    job.future.result(timeout=self._deliberation_wait_s)
+                    job.future.result(timeout=self._wait_s(reactor))
                 except concurrent.futures.TimeoutError:
                     self._report_overrun(reactor, job, tick)
                 except Exception:
@@ -221,6 +228,9 @@ class Agent:
                 _log.warning("agent %s: late deliberation of %s delivered at tick %d (deadline %d)",
                              self.name, reactor.name, tick, job.deadline_tick)
             reactor.collect(job.future.result(), tick)
+
+    def _wait_s(self, reactor: Reactor) -> float | None:
+        return self._deliberation_waits_s.get(reactor.name, self._deliberation_wait_s)
 
     def _report_overrun(self, reactor: Reactor, job: _InFlight, tick: int) -> None:
         overrun = DeliberationOverrun(reactor=reactor.name, started_tick=job.started_tick,

@@ -13,6 +13,7 @@ import psutil
 import pytest
 
 from protocol.mission import read_qgc_plan, read_wpl
+from protocol.scenario import load_scenario
 from tests.integration._helpers.custody import assert_custody_balanced
 from tests.integration._helpers.fly import AMPE, REPO, fly_summary
 
@@ -32,10 +33,12 @@ def _tlog_types(path: Path) -> dict[str, int]:
 @pytest.mark.sitl
 @pytest.mark.timeout(200)
 def test_fly_thesis_static_to_completion(tmp_path: Path) -> None:
-    """Scenario thesis_static.toml at 10x real time (about 35 s wall here): the mission completes
-    (every node collected, every UAV at the end of its last mission),
+    """Scenario thesis_static.toml at 10x real time on the lock-step clock (about 30 s wall here):
+    the mission completes (every node collected, every UAV at the end of its last mission),
     the tlogs hold both directions with position messages, the summary is consistent with the
-    plan files, and the plots and .plan / .waypoints exports are written."""
+    plan files, and the plots and .plan / .waypoints exports are written. On the lock-step clock
+    every plan is collected exactly its latency after it started (the clock waits for a planner
+    that overruns), and the companions end cleanly on the clock's stop."""
     out = tmp_path / "run"
     summary = fly_summary(SCENARIO, out, timeout_s=190)
     brief = {
@@ -50,7 +53,12 @@ def test_fly_thesis_static_to_completion(tmp_path: Path) -> None:
     assert summary["mission_complete"]
     assert 100.0 < summary["mission_time_s"] < 450.0  # the scenario stops unfinished runs at 450 s
     assert summary["replans_adopted"] >= 1 and len(summary["replans"]) >= summary["replans_adopted"]
-    assert all(r["planner_wall_s"] >= 0.0 and r["collected_s"] >= r["started_s"] for r in summary["replans"])
+    assert all(r["planner_wall_s"] >= 0.0 for r in summary["replans"])
+    assert summary["clock"] == "lockstep" and summary["clock_pace_01"] > 0.0
+    latency_s = 0.5 * load_scenario(SCENARIO).planner.replan_period_s  # ampe fly's planner latency
+    assert {r["collected_s"] - r["started_s"] for r in summary["replans"]} == {latency_s}
+    for uav_id, companion in summary["companions"].items():
+        assert companion["exit_code"] == 0 and companion["stopped"] is not None, (uav_id, companion)
     adopted = [r["plan_id"] for r in summary["replans"] if r["adopted"]]
     assert sorted(p.name for p in (out / "plans").iterdir()) == sorted(f"plan-{k}.json" for k in adopted)
     collected = {n: v["collected_by"] for n, v in summary["nodes"].items()}
@@ -89,13 +97,14 @@ def test_fly_thesis_static_to_completion(tmp_path: Path) -> None:
 
 @pytest.mark.sitl
 @pytest.mark.timeout(120)
-def test_fly_stops_every_child_on_sigint(tmp_path: Path) -> None:
-    """Scenario thesis_static.toml interrupted mid-flight with SIGINT: ampe fly exits with 130,
-    every child process (simulator, link emulators) is gone, and the run folder still gets its
-    summary with the reason."""
+@pytest.mark.parametrize("clock", ["lockstep", "wall"])
+def test_fly_stops_every_child_on_sigint(clock: str, tmp_path: Path) -> None:
+    """Scenario thesis_static.toml interrupted mid-flight with SIGINT, on either clock: ampe fly
+    exits with 130, every child process (simulator, link emulators, companions) is gone, and the
+    run folder still gets its summary with the reason."""
     out = tmp_path / "run"
     proc = subprocess.Popen(
-        [AMPE, "fly", str(SCENARIO), "--out", str(out), "--quiet"],
+        [AMPE, "fly", str(SCENARIO), "--out", str(out), "--quiet", "--clock", clock],
         cwd=REPO,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
@@ -127,7 +136,7 @@ def test_fly_stops_every_child_on_sigint(tmp_path: Path) -> None:
             proc.kill()
             proc.wait()
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["end_reason"] == "interrupted"
+    assert summary["end_reason"] == "interrupted" and summary["clock"] == clock
 
 
 @pytest.mark.parametrize(
@@ -135,6 +144,7 @@ def test_fly_stops_every_child_on_sigint(tmp_path: Path) -> None:
     [
         (["fly", "scenarios/no_such_scenario.toml"], "no_such_scenario.toml"),
         (["fly", "scenarios/thesis_static.toml", "--real-time-factor", "0"], "--real-time-factor"),
+        (["fly", "scenarios/thesis_static.toml", "--clock", "sundial"], "--clock"),
         (["plan", "scenarios/thesis_static.toml", "--method", "simplex"], "--method"),
     ],
 )

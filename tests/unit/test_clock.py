@@ -2,6 +2,7 @@
 
 import math
 import threading
+import time
 from collections.abc import Callable
 
 import pytest
@@ -104,10 +105,13 @@ class _Run:
         finally:
             clock.close()
 
-    def run(self) -> LockstepSummary:
+    def start(self) -> None:
         self.master.start()
         for t in self._threads:
             t.start()
+
+    def run(self) -> LockstepSummary:
+        self.start()
         summary = self.master.join(timeout_s=30.0)
         for t in self._threads:
             t.join(timeout=10.0)
@@ -211,6 +215,25 @@ def test_a_silent_participant_is_dropped_and_reported() -> None:
     assert drops == list(summary.dropped)
     assert drops[0].t_s == 0.0 and drops[0].waited_s >= 0.3
     assert [b.participant_id for b in broadcasts] == ["zombie"]
+    assert run.times["ok"][-1] == pytest.approx(0.1)
+
+
+def test_a_removed_participant_no_longer_holds_the_clock() -> None:
+    """``remove``: the owner of a participant it knows is gone (here one that joined and never
+    acks) frees the clock at once, with no drop recorded; the others run on to ``until_s``."""
+    bus = InMemoryBus()
+    settings = LockstepSettings(until_s=0.1, participant_timeout_s=60.0,
+                                expected_participants=("gone", "ok"))
+    run = _Run(settings, {"ok": _periodic(0.01)}, bus=bus)
+    bus.publish(clock_key(ClockRole.JOIN, "gone"), encode(ClockJoin(participant_id="gone")))
+    run.start()
+    deadline_s = time.monotonic() + 10.0
+    while run.master.participants != ("gone", "ok") and time.monotonic() < deadline_s:
+        time.sleep(0.01)
+    run.master.remove("gone")
+    summary = run.master.join(timeout_s=10.0)  # well before the 60 s timeout would drop it
+    run.master.close()
+    assert summary.dropped == () and summary.t_s == pytest.approx(0.1)
     assert run.times["ok"][-1] == pytest.approx(0.1)
 
 

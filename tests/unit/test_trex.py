@@ -169,6 +169,39 @@ def test_waiting_policy_collects_slow_deliberations_on_time() -> None:
     agent.close()
 
 
+def test_a_per_reactor_wait_holds_the_tick_for_that_reactor_only() -> None:
+    """``deliberation_waits_s``: the planner named there is waited for at its deadline, while the
+    agent's default (no wait) still reports an overrun for a second slow reactor."""
+    log: Log = []
+    release = threading.Event()
+    release_uplink = threading.Event()
+    timer = threading.Timer(0.1, release.set)
+
+    class Uplink(Planner):
+        def __init__(self) -> None:
+            super().__init__(log, latency_ticks=1, work=lambda _s: release_uplink.wait(10.0))
+            self.name = "uplink"
+
+    agent = Agent("uav1", ManualClock(), period_s=0.1, deliberation_wait_s=0.0,
+                  deliberation_waits_s={"planner": None},
+                  reactors=[Navigator(log), Planner(log, latency_ticks=1, work=lambda _s: release.wait(10.0)),
+                            Uplink()])
+    timer.start()
+    agent.step()
+    agent.step()
+    # The planner was waited for (collected on time); the uplink overran and was not.
+    assert ("collect", 1, 0) in log
+    assert [o.reactor for o in agent.overruns] == ["uplink"]
+    release_uplink.set()
+    agent.close()
+
+
+def test_a_per_reactor_wait_must_name_a_reactor() -> None:
+    with pytest.raises(ValueError, match="names no reactor: \\['planer'\\]"):
+        Agent("uav1", ManualClock(), period_s=0.1, deliberation_waits_s={"planer": None},
+              reactors=[Navigator([]), Planner([], latency_ticks=1)])
+
+
 def _event_log(seed: int) -> Log:
     log: Log = []
     rng = random.Random(seed)
