@@ -22,7 +22,7 @@ from ground_station.agent.uplink import UplinkReactor
 from ground_station.agent.world import BaseStationReactor, NodeReactor
 from ground_station.ledger import DataLedger
 from ground_station.uplink import RtoSettings, UplinkSettings
-from ground_station.uplink.holding import HoldingRule
+from ground_station.uplink.holding import DEFAULT_LOITER_RADIUS_M, HoldingRule
 from ground_station.uplink.link_class import compact_settings, link_class
 from protocol.bus import Bus
 from protocol.clock import Clock
@@ -57,7 +57,7 @@ class CommonAgentSettings:
     capture_radius_m: float = 50.0
     acceptance_radius_m: float = 20.0
     lost_after_s: float = 30.0
-    loiter_radius_m: float = 80.0
+    loiter_radius_m: float = DEFAULT_LOITER_RADIUS_M
     planner_wait_s: float | None = 0.0
     thresholds: ReplanThresholds = field(default_factory=ReplanThresholds)
     uplink: UplinkSettings = field(

@@ -82,6 +82,7 @@ from ground_station.run.ports import HeldUdpBlocks, free_tcp_port
 from ground_station.run.station import Recovery, Station, StationError, StationWiring
 from ground_station.run.station_process import MODULE as STATION_MODULE
 from ground_station.run.station_process import STATION_PARTICIPANT, StationProcessConfig, write_config
+from ground_station.uplink.holding import holding_loiter_radius_m
 from protocol.bus import ZenohBus, ZenohSettings
 from protocol.clock import (
     ClockError,
@@ -244,7 +245,9 @@ def agent_settings_for(
 
     The planner's latency is half a replan period of mission time, and it may compute for
     60 % of that (in wall seconds, the rest is margin for the collection tick). On the
-    lock-step clock a tick waits for a planner that overran (see the module docstring).
+    lock-step clock a tick waits for a planner that overran (see the module docstring). The
+    holding circles are sized for a loiter radius the vehicles can hold in the scenario's wind,
+    and the vehicles are given that radius (``AMPE_LOIT_RAD``, in :func:`fly`).
     """
     period_s = 1.0
     latency_mission_s = 0.5 * scenario.planner.replan_period_s
@@ -255,6 +258,7 @@ def agent_settings_for(
         planner_latency_ticks=max(1, math.ceil(latency_mission_s / period_s)),
         acceptance_radius_m=2.0 * scenario.planner.d_wp_m,
         planner_wait_s=None if lockstep else 0.0,
+        loiter_radius_m=holding_loiter_radius_m(scenario),
     )
 
 
@@ -328,6 +332,7 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
         if lockstep:
             master = _start_master(bus, scenario, rtf, settings.first_fix_timeout_s)
         vehicle_ports.release()
+        agent_settings = settings.agent or agent_settings_for(scenario, rtf, lockstep=lockstep)
         sim = children.start(
             "sim",
             [
@@ -345,6 +350,8 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
                 "--duration-s",
                 f"{until_s + 60.0:g}",
                 *[a for param in vehicle_link_params(rtf) for a in ("--param", param)],
+                "--param",
+                f"AMPE_LOIT_RAD={agent_settings.loiter_radius_m:g}",
                 "--zenoh-connect",
                 zenoh_endpoint,
                 "--signing-key",
@@ -372,7 +379,6 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
             key_path=key_path,
             zenoh_endpoint=zenoh_endpoint,
         )
-        agent_settings = settings.agent or agent_settings_for(scenario, rtf, lockstep=lockstep)
         if settings.faults.kill_station_at_s is None:
             station, clock = Station.open(
                 scenario,

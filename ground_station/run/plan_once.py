@@ -11,11 +11,10 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from ground_station.agent.common import CommonAgentSettings
 from ground_station.agent.planner import make_planner
 from ground_station.planning.feasibility import InfeasibleMission
 from ground_station.planning.problem import problem_from_scenario
-from ground_station.uplink.holding import HoldingRule
+from ground_station.uplink.holding import HoldingRule, holding_loiter_radius_m
 from protocol.errors import InputError
 from protocol.mission import timed_waypoints, waypoints_to_mission_items, write_qgc_plan, write_wpl
 from protocol.plan import Plan, plan_to_json
@@ -46,7 +45,7 @@ def plan_once(
         table.add_column(column)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(plan_to_json(plan))
-    holding = HoldingRule.of(sc, loiter_radius_m=CommonAgentSettings().loiter_radius_m)
+    holding = HoldingRule.of(sc, loiter_radius_m=holding_loiter_radius_m(sc))
     for uav in sc.uavs:
         up = plan.uav(uav.id)
         conversion = waypoints_to_mission_items(

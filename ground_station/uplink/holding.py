@@ -36,6 +36,26 @@ from protocol.plan import Plan
 from protocol.scenario import Scenario
 
 ROTATION_STEPS = 720  # ring rotations tried: 0.5 deg apart
+DEFAULT_LOITER_RADIUS_M = 80.0  # the autopilots' AMPE_LOIT_RAD default
+HOLDING_BANK_DEG = 25.0
+"""The bank a holding circle is sized for: below the autopilot's 30 deg limit, which keeps the
+rest for gusts and for capturing the circle."""
+GRAVITY_M_S2 = 9.80665
+
+
+def holding_loiter_radius_m(scenario: Scenario) -> float:
+    """The loiter radius to hold at: the autopilots' default, or, in a steady wind, the least
+    radius a UAV at the planner's top airspeed holds on the downwind side of its circle (ground
+    speed airspeed + wind) at :data:`HOLDING_BANK_DEG`.
+
+    An autopilot that cannot bank enough for its circle drifts downwind by about the circle's
+    size: in the thesis' 5 m/s wind an 80 m circle needs 34 deg of bank downwind, and a UAV
+    holding 160 m from the base came within 20 m of it, across another UAV's way home.
+    """
+    wind_m_s = math.hypot(*scenario.wind.steady_ned_m_s[:2])
+    ground_m_s = scenario.planner.v_max_m_s + wind_m_s
+    needed_m = ground_m_s**2 / (GRAVITY_M_S2 * math.tan(math.radians(HOLDING_BANK_DEG)))
+    return max(DEFAULT_LOITER_RADIUS_M, float(math.ceil(needed_m)))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -138,4 +158,4 @@ class HoldingRule:
                                                speed_m_s=speed_m_s)]
 
 
-__all__ = ["HoldingRule"]
+__all__ = ["DEFAULT_LOITER_RADIUS_M", "HoldingRule", "holding_loiter_radius_m"]

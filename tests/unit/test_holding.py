@@ -17,7 +17,7 @@ import pytest
 
 from ground_station.planning.fast import FastPlanner
 from ground_station.planning.problem import problem_from_scenario
-from ground_station.uplink.holding import HoldingRule
+from ground_station.uplink.holding import HoldingRule, holding_loiter_radius_m
 from protocol.mission import TimedWaypoint, timed_waypoints
 from protocol.plan import Plan
 from protocol.scenario import load_scenario
@@ -95,3 +95,25 @@ def test_the_thesis_missions_end_with_the_leg_from_the_base_to_the_holding_point
     # Waypoints that do not end at the base (a plan cut short) are left as they are.
     away = [TimedWaypoint(pos_ned_m=(500.0, 0.0, -100.0), arrival_s=30.0, speed_m_s=18.0)]
     assert rule.extend(away, plan, "uav1") == away
+
+
+def test_in_wind_the_holding_circle_is_one_the_autopilot_can_hold() -> None:
+    """Still air keeps the autopilots' 80 m circle. In the thesis' 5 m/s wind (the thesis_wind
+    scenario) the circle grows until the bank the downwind side needs at the planner's top
+    airspeed is within the autopilot's 30 deg limit with room to spare; the 80 m circle needed
+    34 deg, more than the autopilot has, and its UAV drifted downwind across the base."""
+    still = load_scenario(SCENARIO)
+    assert holding_loiter_radius_m(still) == 80.0
+    windy = load_scenario(SCENARIO.with_name("thesis_wind.toml"))
+    ground_m_s = windy.planner.v_max_m_s + math.hypot(*windy.wind.steady_ned_m_s[:2])
+
+    def bank_deg(radius_m: float) -> float:
+        return math.degrees(math.atan(ground_m_s**2 / (9.80665 * radius_m)))
+
+    radius_m = holding_loiter_radius_m(windy)
+    assert bank_deg(80.0) > 30.0 and bank_deg(radius_m) <= 25.0
+    # The ring is sized for the larger circle: the circles still clear the base by the box's diagonal.
+    rule = HoldingRule.of(windy, loiter_radius_m=radius_m)
+    points = rule.points_for({"uav1": 0.0, "uav2": math.pi})
+    for point in points.values():
+        assert math.dist(point[:2], windy.base.pos_ned_m[:2]) - radius_m >= rule.box_diagonal_m
