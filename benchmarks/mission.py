@@ -7,11 +7,16 @@ delivered to the base, replans, whether every UAV finished its mission, and its 
 the least distance between two airborne UAVs, the time any pair spent inside each other's
 anti-collision box, and the lowest battery left above the reserve (fraction of capacity).
 
+Every case flies on the lock-step clock (``ampe fly``'s default; ``clock_pace_01`` is how far
+the clock kept the 10x pace); the static mission flies once more on the wall clock
+(``--clock wall``, each process pacing itself) as the baseline of the same run, and
+``wall_vs_baseline`` is each row's wall time over that baseline's.
+
 Target (issue): the 3.5-minute thesis mission flies in <= 30 s of wall time on a 2-core machine.
 
 Usage: ``python benchmarks/mission.py [--quick] [--scenario FILE ...] [--keep DIR]``. ``--quick``
-flies only the static thesis mission; ``--keep`` keeps the run folders in DIR. Writes
-``benchmarks/results/mission.json``.
+flies only the static thesis mission (and its baseline); ``--keep`` keeps the run folders in
+DIR. Writes ``benchmarks/results/mission.json``.
 """
 
 from __future__ import annotations
@@ -32,14 +37,18 @@ FULL = ("thesis_static", "thesis_wind", "thesis_poor_mpc", "thesis_battery_drain
         "thesis_moving_two", "thesis_moving_four", "thesis_iridium")
 
 
-def fly(scenario: Path, out_dir: Path) -> dict[str, Any]:
-    """Fly one scenario with ``ampe fly`` and turn its summary into a result row."""
+BASELINE = ("thesis_static", "wall")
+
+
+def fly(scenario: Path, out_dir: Path, clock: str) -> dict[str, Any]:
+    """Fly one scenario with ``ampe fly --clock CLOCK`` and turn its summary into a result row."""
     ampe = Path(sys.executable).parent / "ampe"
     wall0 = time.monotonic()
-    done = subprocess.run([str(ampe), "fly", str(scenario), "--out", str(out_dir)],
+    done = subprocess.run([str(ampe), "fly", str(scenario), "--out", str(out_dir), "--clock", clock],
                           capture_output=True, text=True, timeout=900, check=False)
     wall_s = time.monotonic() - wall0
-    row: dict[str, Any] = {"case": scenario.stem, "exit_code": done.returncode, "wall_s": round(wall_s, 2)}
+    row: dict[str, Any] = {"case": scenario.stem, "clock": clock, "exit_code": done.returncode,
+                           "wall_s": round(wall_s, 2)}
     summary_path = out_dir / "summary.json"
     if done.returncode != 0 or not summary_path.exists():
         row["error"] = (done.stderr or done.stdout).strip().splitlines()[-1:] or ["no output"]
@@ -50,6 +59,7 @@ def fly(scenario: Path, out_dir: Path) -> dict[str, Any]:
     row.update({
         "sim_s": round(summary["mission_time_s"], 1),
         "real_time_ratio": round(summary["mission_time_s"] / wall_s, 2),
+        "clock_pace_01": summary.get("clock_pace_01"),
         "data_delivered_fraction": round(delivered_bits / total_bits, 3) if total_bits else None,
         "mission_complete": summary["mission_complete"],
         "replans_adopted": summary["replans_adopted"],
@@ -71,7 +81,8 @@ def _safety_columns(safety: dict[str, Any]) -> dict[str, Any]:
 
 
 def print_table(rows: list[dict[str, Any]]) -> None:
-    keys = ("case", "wall_s", "sim_s", "real_time_ratio", "data_delivered_fraction",
+    keys = ("case", "clock", "wall_s", "wall_vs_baseline", "sim_s", "real_time_ratio", "clock_pace_01",
+            "data_delivered_fraction",
             "mission_complete", "replans_adopted", "least_separation_m", "inside_box_s",
             "battery_above_reserve_01", "end_reason")
     print(" | ".join(keys))
@@ -88,12 +99,19 @@ def main() -> None:
     args = parser.parse_args()
     names = QUICK if args.quick else FULL
     scenarios = args.scenario or [REPO_ROOT / "scenarios" / f"{name}.toml" for name in names]
+    cases = [(scenario, "lockstep") for scenario in scenarios]
+    if not args.scenario:
+        cases.append((REPO_ROOT / "scenarios" / f"{BASELINE[0]}.toml", BASELINE[1]))
     rows = []
     with tempfile.TemporaryDirectory(prefix="ampe-mission-bench-") as tmp:
         runs = args.keep or Path(tmp)
-        for scenario in scenarios:
-            rows.append(fly(scenario, runs / scenario.stem))
+        for scenario, clock in cases:
+            rows.append(fly(scenario, runs / f"{scenario.stem}-{clock}", clock))
             print_table(rows[-1:])
+    baseline = next((r for r in rows if (r["case"], r["clock"]) == BASELINE), None)
+    for row in rows:
+        if baseline is not None and "sim_s" in baseline:
+            row["wall_vs_baseline"] = round(row["wall_s"] / baseline["wall_s"], 2)
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(rows, indent=2) + "\n")
     print()
