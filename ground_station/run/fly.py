@@ -66,6 +66,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -422,6 +423,8 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
         raise FlyError(str(exc)) from None
     except StationError as exc:
         raise FlyError(str(exc)) from None
+    except ClockError as exc:  # the station could not join the lock-step clock
+        raise FlyError(str(exc)) from None
     finally:
         vehicle_ports.release()
         previous_sigint = signal.signal(signal.SIGINT, signal.SIG_IGN)  # cleanup must not be cut short
@@ -446,7 +449,10 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
                 # Stopped before the children are: each ends its run on the clock's stop (the
                 # simulator then reports the nodes' custody) instead of waiting to be released.
                 master.stop()
-                master.join(timeout_s=10.0)
+                try:
+                    master.join(timeout_s=10.0)
+                except ClockError as exc:  # it never started (a participant did not join): said here
+                    _log.warning("lock-step clock: %s", exc)
                 _await_own_exits(children, CLOCK_STOP_EXIT_S)
             children.stop_all()
             run.companions = _companion_outcomes(children, out, scenario.companion.controller)
@@ -659,7 +665,7 @@ def _station_process_until_killed(
     )
     run.children.append(child.name)
     rtf = config.real_time_factor
-    now_s: Any  # the mission time while no participant of this process holds the clock
+    now_s: Callable[[], float]  # mission time, read without holding the clock
     if master is None:
         origin = child.ready["clock"]
         wall_clock = ScaledWallClock(

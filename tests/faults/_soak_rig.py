@@ -161,7 +161,7 @@ def run_soak(scenario: Path, work: Path, *, until_s: float, planner_method: str 
     vehicle_ports = HeldUdpBlocks(2, len(uav_ids), PORT_STRIDE)
     gcs_port, companion_port = vehicle_ports.bases
     try:
-        # The clock first: the simulator and the station block in their join until it releases both.
+        # The clock first: the simulator and the station wait in their join until it releases both.
         master.start()
         vehicle_ports.release()
         procs["sim"] = subprocess.Popen(
@@ -169,6 +169,10 @@ def run_soak(scenario: Path, work: Path, *, until_s: float, planner_method: str 
              "--sysid-base", "1", "--gcs-port", str(gcs_port), "--companion-port", str(companion_port),
              "--fast", "--lockstep", "sim", "--zenoh-connect", endpoint],
             cwd=REPO, stdout=subprocess.PIPE, stderr=logs["sim"], text=True, start_new_session=True)
+        # The station only once the simulator has bound its ports (it says ready before it joins
+        # the clock): the station's own sockets, bound to port 0, could otherwise be given one of
+        # the ports just released for the simulator.
+        _ready_event(procs["sim"], work / "sim.log")
         station_out = work / "station.json"
         vehicles = [f"{u}:{1 + k}:{gcs_port + PORT_STRIDE * k}" for k, u in enumerate(uav_ids)]
         procs["station"] = subprocess.Popen(
@@ -177,7 +181,6 @@ def run_soak(scenario: Path, work: Path, *, until_s: float, planner_method: str 
              *[a for v in vehicles for a in ("--vehicle", v)], *(["--inject-leak"] if inject_leak else [])],
             cwd=REPO, stdout=subprocess.DEVNULL, stderr=logs["station"], text=True,
             start_new_session=True)
-        _ready_event(procs["sim"], work / "sim.log")
         watched = {name: psutil.Process(p.pid) for name, p in procs.items()}
         samples: list[Sample] = []
         wall0 = time.monotonic()
