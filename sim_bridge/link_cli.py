@@ -4,6 +4,10 @@ On start it prints one JSON line ``{"event": "ready", "ground_port": ..., "vehic
 ..., "control_port": ..., ...}`` to stdout, so a caller that asked for port 0 learns the
 ports. SIGTERM or SIGINT stops it; the final statistics are written to ``--stats-out``
 (if given) and printed as a last JSON line ``{"event": "stopped", "stats": ...}``.
+
+``--lockstep ID --zenoh-connect ENDPOINT``: after saying ready, the relay joins the lock-step
+clock of that zenoh bus as participant ``ID`` and relays on it (delays and rates in the clock's
+seconds, :meth:`~sim_bridge.link.relay.LinkRelay.serve_stepped`), until the clock stops.
 """
 
 from __future__ import annotations
@@ -16,6 +20,8 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from protocol.bus import BusError, ZenohBus, ZenohSettings
+from protocol.clock import ClockError, LockstepClockParticipant
 from protocol.errors import InputError
 from sim_bridge.link.params import PROFILE_NAMES
 from sim_bridge.link.relay import LinkRelay
@@ -44,6 +50,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--vehicle-port", type=int, help="port of the relay's vehicle-side socket")
     parser.add_argument("--control-port", type=int, help="port of the JSON control socket")
     parser.add_argument("--stats-out", type=Path, help="write the final statistics here as JSON")
+    parser.add_argument("--lockstep", metavar="ID", help="relay on the lock-step clock as this participant")
+    parser.add_argument("--zenoh-connect", metavar="ENDPOINT", help="the zenoh router of --lockstep's clock")
+    parser.add_argument("--step-s", type=float, default=0.02,
+                        help="--lockstep: the longest the relay sleeps, clock seconds (default 0.02)")
     for flag, meaning in (
         ("--loss-01", "independent loss probability, both directions"),
         ("--delay-s", "propagation delay, both directions"),
@@ -64,6 +74,11 @@ def main(argv: list[str] | None = None) -> int:
     """Run the relay until SIGTERM/SIGINT; exit code 0, or 2 on bad settings."""
     args = vars(_parser().parse_args(argv))
     config = args.pop("config")
+    lockstep, endpoint, step_s = args.pop("lockstep"), args.pop("zenoh_connect"), args.pop("step_s")
+    if (lockstep is None) != (endpoint is None) or not step_s > 0:
+        print("ampe-link: --lockstep and --zenoh-connect go together, and --step-s must be > 0",
+              file=sys.stderr)
+        return 2
     try:
         settings = load_link_settings(args, config)
 
@@ -94,7 +109,13 @@ def main(argv: list[str] | None = None) -> int:
         }
     )
     try:
-        relay.serve()
+        if lockstep is None:
+            relay.serve()
+        else:
+            _serve_on_the_clock(relay, lockstep, endpoint, step_s)
+    except (BusError, ClockError) as error:  # no bus, or no master to join
+        print(f"ampe-link: {error}", file=sys.stderr)
+        return 1
     finally:
         stats = relay.stats()
         relay.stop()
@@ -102,6 +123,18 @@ def main(argv: list[str] | None = None) -> int:
             settings.stats_out.write_text(json.dumps(stats, indent=2) + "\n")
         _emit({"event": "stopped", "stats": stats})
     return 0
+
+
+def _serve_on_the_clock(relay: LinkRelay, participant_id: str, endpoint: str, step_s: float) -> None:
+    bus = ZenohBus.open(ZenohSettings(mode="client", connect_endpoints=(endpoint,)))
+    try:
+        clock = LockstepClockParticipant(bus, participant_id)
+        try:
+            relay.serve_stepped(clock, step_s)
+        finally:
+            clock.close()
+    finally:
+        bus.close()
 
 
 if __name__ == "__main__":

@@ -1,16 +1,16 @@
 """Mission time for the ground station: the scaled wall clock or the lock-step clock.
 
-Either way ``ampe-link`` and the MAVLink protocol timers keep wall time, with the links'
-delays and rates put on mission time at ``real_time_factor`` (mission seconds per wall
-second), which both clocks carry.
+Either way the MAVLink protocol timers keep wall time, set for ``real_time_factor`` (mission
+seconds per wall second), which both clocks carry.
 
 * :class:`ScaledWallClock`: the simulator holds its sim time to ``real_time_factor`` x wall
-  time, and the ground station counts mission seconds the same way, aligned once to the
+  time, the link emulators are rescaled by it, and the ground station counts mission seconds
+  the same way, aligned once to the
   vehicles' own clock (the ``time_boot_ms`` of their first position report), so a plan's
   times and the telemetry's times are on one time base.
-* :class:`LockstepMissionClock`: the simulator, the companions and the station are
-  participants of one lock-step clock (:mod:`protocol.clock`), whose master paces it at
-  ``real_time_factor``; the vehicles' clock is the lock-step time itself.
+* :class:`LockstepMissionClock`: the simulator, the link emulators, the companions and the
+  station are participants of one lock-step clock (:mod:`protocol.clock`), whose master paces
+  it at ``real_time_factor``; the vehicles' clock is the lock-step time itself.
 """
 
 from __future__ import annotations

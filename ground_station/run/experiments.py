@@ -182,15 +182,15 @@ def fly_point(scenario_path: Path, point: SweepPoint, settings: SweepSettings) -
 def _mission_link(summary: dict[str, Any], uav_id: str) -> dict[str, dict[str, float]]:
     """The link in force for ``uav_id`` in mission time: per direction the minimum one-way delay,
     the rate and the per-frame overhead (the emulator's parameters, scaled back)."""
-    rtf = float(summary["real_time_factor"])
+    scale = float(summary["link_time_scale"])  # mission seconds per emulator second
     params = summary["link_params_in_force"][uav_id]
     out: dict[str, dict[str, float]] = {}
     for direction in ("up", "down"):
         p = params[direction]
         rate = p.get("rate_bps")
         out[direction] = {
-            "delay_s": float(p["delay_s"]) * rtf,
-            "rate_bps": math.inf if rate is None else float(rate) / rtf,
+            "delay_s": float(p["delay_s"]) * scale,
+            "rate_bps": math.inf if rate is None else float(rate) / scale,
             "overhead_bytes": float(p.get("overhead_bytes", 0)),
         }
     return out

@@ -5,14 +5,15 @@ Step by step:
 1. load the scenario; claim the run folder (``runs/<scenario>-<UTC timestamp>/`` by default, a
    new one per run even when two start in the same second; a folder that holds another run is
    refused, see :func:`claim_run_dir`);
-2. start one ``ampe-link`` per UAV with the UAV's ``link`` profile, towards the port that
-   vehicle will listen on, and put the emulator's delays and rates on mission time (see
-   :mod:`ground_station.run.link_control`); make the run's signing key (``keys/link.key``);
-3. open a zenoh router on loopback;
-4. start the lock-step clock's master (see "The clock" below) and ``ampe-sim run`` hosting
-   every UAV of the scenario, its world (node positions, the short-range radio) connected to
-   the router; the vehicles' ground-station failsafe continues the mission (a data-collection
-   mission flies out of radio range, and must survive the ground station going down);
+2. open a zenoh router on loopback and start the lock-step clock's master (see "The clock"
+   below); make the run's signing key (``keys/link.key``);
+3. start one ``ampe-link`` per UAV with the UAV's ``link`` profile, towards the port that
+   vehicle will listen on, on the clock (or, on the wall clock, with its delays and rates put
+   on mission time, see :mod:`ground_station.run.link_control`);
+4. start ``ampe-sim run`` hosting every UAV of the scenario, its world (node positions, the
+   short-range radio) connected to the router; the vehicles' ground-station failsafe continues
+   the mission (a data-collection mission flies out of radio range, and must survive the
+   ground station going down);
 5. start one companion daemon per UAV (``ampe-companion run``, :data:`COMPANION_PROGRAM`) on
    its vehicle's companion link, with the router and the clock; the companions build their
    NMPC side by side and say ready (on the wall clock, once aligned with their autopilot's).
@@ -39,18 +40,19 @@ and the vehicle's data goes down with it).
 
 The clock (``FlySettings.clock``). ``lockstep`` (the default): one
 :class:`~protocol.clock.LockstepClockMaster` here, paced at the real-time factor, and ``ampe-sim``,
-every companion and the ground station as its participants (``sim``, ``companion.<uav>``,
-``station``). Nothing moves until all of them have joined, the simulator never falls behind the
-companions' or the station's mission time, and a machine too slow for the factor slows the
-mission clock instead of the simulator lagging it. The planner's wall time does not count in
-mission time: its plan is collected ``planner_latency_ticks`` after it started, the clock
-waiting for it if it overran (``CommonAgentSettings.planner_wait_s``). ``wall``: the simulator
-paces itself at the real-time factor and the station and companions count mission time on the
-wall clock scaled by it; the planner's wall time then counts ``real_time_factor`` times over
-(as in the thesis' ch. 9). Either way ``ampe-link`` delays frames in wall time and the
-vehicles' mission-protocol timers are wall timers, so the links are rescaled by the factor to be
-honest in mission seconds: on the lock-step clock, only while it keeps its pace
-(:attr:`FlyRun.pace_01` reports how far it did).
+every link emulator, every companion and the ground station as its participants (``sim``,
+``link.<uav>``, ``companion.<uav>``, ``station``). Nothing moves until all of them have joined,
+the simulator never falls behind the companions' or the station's mission time, the links
+delay frames in mission seconds, and a machine too slow for the factor slows the mission clock
+(:attr:`FlyRun.pace_01` says how far it kept the pace) instead of the simulator lagging it. The
+planner's wall time does not count in mission time: its plan is collected
+``planner_latency_ticks`` after it started, the clock waiting for it if it overran
+(``CommonAgentSettings.planner_wait_s``). ``wall``: the simulator paces itself at the real-time
+factor, the station and companions count mission time on the wall clock scaled by it, and the
+link emulators, which delay frames in wall time, are rescaled by the factor to be honest in
+mission seconds; the planner's wall time then counts ``real_time_factor`` times over (as in the
+thesis' ch. 9). Either way the mission-protocol timers (the vehicles' and the uplink's) are
+wall timers, set for the factor and following the round trip they measure.
 """
 
 from __future__ import annotations
@@ -175,6 +177,7 @@ class FlyRun:
     station_crashes: list[float] = field(default_factory=list)  # mission times the station was killed
     recoveries: list[Recovery] = field(default_factory=list)  # what each restart recovered
     uavs_lost: dict[str, float] = field(default_factory=dict)  # UAV -> mission time it was lost
+    link_time_scale: float = 1.0  # mission seconds per link-emulator second
     node_custody: dict[str, Any] | None = None  # each node's custody, as ampe-sim said at its end
     pace_01: float | None = None  # lock-step clock: its mission time over real_time_factor x wall time
 
@@ -310,6 +313,10 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
             generate_key_file(key_path)
         (out / "links").mkdir(exist_ok=True)
         ground_ports: dict[str, int] = {}
+        zenoh_endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+        bus = ZenohBus.open(ZenohSettings(mode="router", listen_endpoints=(zenoh_endpoint,)))
+        if lockstep:
+            master = _start_master(bus, scenario, rtf, settings.first_fix_timeout_s)
         for k, uav in enumerate(scenario.uavs):
             relay = children.start(
                 f"link-{uav.id}",
@@ -323,15 +330,14 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
                     f"127.0.0.1:{gcs_port + SIM_PORT_STRIDE * k}",
                     "--stats-out",
                     str(out / "links" / f"{uav.id}.json"),
+                    *(_link_clock_args(uav.id, zenoh_endpoint) if lockstep else []),
                 ],
                 log_path=out / "logs" / f"link-{uav.id}.log",
             )
-            run.link_params[uav.id] = scale_to_mission_time(int(relay.ready["control_port"]), rtf)
+            if not lockstep:  # on the lock-step clock the emulator's seconds are mission seconds
+                run.link_params[uav.id] = scale_to_mission_time(int(relay.ready["control_port"]), rtf)
             ground_ports[uav.id] = int(relay.ready["ground_port"])
-        zenoh_endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-        bus = ZenohBus.open(ZenohSettings(mode="router", listen_endpoints=(zenoh_endpoint,)))
-        if lockstep:
-            master = _start_master(bus, scenario, rtf, settings.first_fix_timeout_s)
+        run.link_time_scale = 1.0 if lockstep else rtf
         vehicle_ports.release()
         agent_settings = settings.agent or agent_settings_for(scenario, rtf, lockstep=lockstep)
         sim = children.start(
@@ -435,11 +441,12 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
                 if master is not None and math.isfinite(loop_wall0):
                     mission_s = run.ended_s - run.started_s
                     run.pace_01 = mission_s / (rtf * max(time.monotonic() - loop_wall0, 1e-9))
-            for uav_id, child in _links_of(children):
-                try:
-                    run.link_stats[uav_id] = link_stats(int(child.ready["control_port"]))
-                except (LinkControlError, OSError) as exc:
-                    run.link_stats[uav_id] = {"error": str(exc)}
+            if master is None:  # (on the lock-step clock the emulators serve their port only while it runs)
+                for uav_id, child in _links_of(children):
+                    try:
+                        run.link_stats[uav_id] = link_stats(int(child.ready["control_port"]))
+                    except (LinkControlError, OSError) as exc:
+                        run.link_stats[uav_id] = {"error": str(exc)}
             if run.station is not None and not run.station.closed:
                 run.endpoint_stats = run.station.endpoint_stats()
                 run.station.close()
@@ -455,6 +462,8 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
                     _log.warning("lock-step clock: %s", exc)
                 _await_own_exits(children, CLOCK_STOP_EXIT_S)
             children.stop_all()
+            if master is not None:
+                _read_link_stats(run, out / "links")
             run.companions = _companion_outcomes(children, out, scenario.companion.controller)
             sim_events = next((c.events for c in children.children if c.name == "sim"), [])
             run.node_custody = node_custody_from_events(sim_events)
@@ -476,7 +485,11 @@ def _start_master(bus: ZenohBus, scenario: Scenario, real_time_factor: float,
     """The run's lock-step clock, on ampe-sim's step, paced at ``real_time_factor``: time moves
     once the simulator, every companion and the station have joined (the companions build
     their NMPC first, and the station joins after them)."""
-    expected = (SIM_PARTICIPANT, *[f"companion.{u.id}" for u in scenario.uavs], STATION_PARTICIPANT)
+    expected = (
+        SIM_PARTICIPANT,
+        *[f"{kind}.{u.id}" for u in scenario.uavs for kind in ("link", "companion")],
+        STATION_PARTICIPANT,
+    )
     master = LockstepClockMaster(
         bus,
         LockstepSettings(
@@ -491,6 +504,11 @@ def _start_master(bus: ZenohBus, scenario: Scenario, real_time_factor: float,
     )
     master.start()
     return master
+
+
+def _link_clock_args(uav_id: str, zenoh_endpoint: str) -> list[str]:
+    """``ampe-link``'s flags to relay on the run's lock-step clock."""
+    return ["--lockstep", f"link.{uav_id}", "--zenoh-connect", zenoh_endpoint, "--step-s", f"{SIM_STEP_S:g}"]
 
 
 def _join_as_station(bus: ZenohBus, real_time_factor: float) -> LockstepMissionClock:
@@ -577,18 +595,34 @@ def _companion_outcomes(children: ChildGroup, out: Path, controller: str) -> dic
 
 
 def _await_own_exits(children: ChildGroup, timeout_s: float) -> None:
-    """Wait (``timeout_s`` in all) for the simulator and the companions, which end their runs
-    when the lock-step clock stops, to exit by themselves: a SIGTERM that reaches a process
-    already past its own shutdown kills it with no exit code to show for a clean end."""
+    """Wait (``timeout_s`` in all) for the simulator, the link emulators and the companions,
+    which end their runs when the lock-step clock stops, to exit by themselves: a SIGTERM that
+    reaches a process already past its own shutdown kills it with no exit code to show for a
+    clean end."""
     deadline_s = time.monotonic() + timeout_s
     for child in children.children:
-        if child.name == "sim" or child.name.startswith("companion-"):
+        if child.name == "sim" or child.name.startswith(("companion-", "link-")):
             with contextlib.suppress(subprocess.TimeoutExpired):
                 child.proc.wait(timeout=max(0.0, deadline_s - time.monotonic()))
 
 
 def _raise_interrupt(_signum: int, _frame: object) -> None:
     raise KeyboardInterrupt
+
+
+def _read_link_stats(run: FlyRun, links_dir: Path) -> None:
+    """Each emulator's final statistics and the parameters it ended with, from the file it wrote
+    as it stopped (a lost UAV's emulator, killed, wrote none)."""
+    for uav in run.scenario.uavs:
+        path = links_dir / f"{uav.id}.json"
+        try:
+            stats: dict[str, Any] = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            if uav.id not in run.uavs_lost:
+                run.link_stats[uav.id] = {"error": f"{path}: {exc}"}
+            continue
+        run.link_stats[uav.id] = stats
+        run.link_params[uav.id] = stats["params"]
 
 
 def _links_of(children: ChildGroup) -> list[tuple[str, Child]]:
@@ -636,6 +670,7 @@ def _lose_uav(
         if child.name in (f"link-{uav_id}", f"companion-{uav_id}"):
             child.kill()
     if master is not None:
+        master.remove(f"link.{uav_id}")
         master.remove(f"companion.{uav_id}")
     run.uavs_lost[uav_id] = t_s
     _log.warning("fault: %s lost for good at %.1f s", uav_id, t_s)

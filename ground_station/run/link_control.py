@@ -1,6 +1,7 @@
 """The link emulator's JSON control port, as the ground station uses it (one datagram each way).
 
-Used to put the emulator's time constants on mission time: when the simulation runs at
+Used to put the emulator's time constants on mission time when it keeps wall time (``ampe fly
+--clock wall``; on the lock-step clock it keeps mission time itself): when the simulation runs at
 ``real_time_factor`` x wall time, every delay the emulator applies in wall seconds is
 divided by the factor and every rate multiplied by it, so that measured in mission seconds
 the link is exactly its profile (bandwidth, latency, jitter; losses are per frame and do

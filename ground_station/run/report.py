@@ -75,19 +75,21 @@ def _finite(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def _links_in_mission_time(stats: dict[str, Any], real_time_factor: float) -> dict[str, Any]:
-    """The emulators' wall-time figures (latency, throughput) in mission seconds."""
+def _links_in_mission_time(stats: dict[str, Any], time_scale: float) -> dict[str, Any]:
+    """The emulators' figures (latency, throughput) in mission seconds: the emulators' seconds
+    times ``time_scale`` (the real-time factor for emulators on the wall clock, 1 on the
+    lock-step clock)."""
     out: dict[str, Any] = {}
     for uav_id, link in stats.items():
         if "up" not in link:
             continue
-        elapsed_s = float(link["elapsed_s"]) * real_time_factor
+        elapsed_s = float(link["elapsed_s"]) * time_scale
         out[uav_id] = {
             direction: {
                 "packets_out": link[direction]["packets_out"],
                 "dropped_total": link[direction]["dropped_total"],
-                "latency_median_s": _scaled(link[direction]["latency_median_s"], real_time_factor),
-                "latency_p99_s": _scaled(link[direction]["latency_p99_s"], real_time_factor),
+                "latency_median_s": _scaled(link[direction]["latency_median_s"], time_scale),
+                "latency_p99_s": _scaled(link[direction]["latency_p99_s"], time_scale),
                 "throughput_bps": 8.0 * link[direction]["bytes_out"] / elapsed_s if elapsed_s > 0 else None,
             }
             for direction in ("up", "down")
@@ -128,7 +130,8 @@ def build_summary(run: FlyRun) -> dict[str, Any]:
         "companions": run.companions,
         "mavlink_endpoints": run.endpoint_stats,
         "links": run.link_stats,
-        "links_in_mission_time": _links_in_mission_time(run.link_stats, run.settings.real_time_factor),
+        "link_time_scale": run.link_time_scale,
+        "links_in_mission_time": _links_in_mission_time(run.link_stats, run.link_time_scale),
         "link_params_in_force": run.link_params,
     }
     if agent is None:

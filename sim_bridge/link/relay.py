@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import json
+import logging
 import math
 import select
 import socket
@@ -30,11 +31,12 @@ import threading
 from dataclasses import dataclass
 from typing import Any
 
-from protocol.clock import Clock, WallClock
+from protocol.clock import Clock, ClockError, WallClock
 from sim_bridge.link.model import DirectionModel, DropRule
 from sim_bridge.link.params import BlackoutMode, LinkProfile, profile
 
 Address = tuple[str, int]
+_log = logging.getLogger(__name__)
 
 _MAX_DATAGRAM = 65_535
 _IDLE_POLL_S = 0.2  # the longest the loop sleeps, so a stop request is seen promptly
@@ -286,13 +288,38 @@ class LinkRelay:
         _tighten_timer_slack()
         while not self._stop.is_set():
             timeout_s = self._deliver_due()
-            for sock in self._readable(timeout_s):
-                if sock is self._ground.sock:
-                    self._receive(self._ground, self._up)
-                elif sock is self._vehicle.sock:
-                    self._receive(self._vehicle, self._down)
-                else:
-                    self._serve_control()
+            self._take_in(self._readable(timeout_s))
+
+    def serve_stepped(self, clock: Clock, step_s: float) -> None:
+        """Relay on a stepped clock (a lock-step participant), in its time from now on, until
+        :meth:`stop` or the clock's stop (:class:`~protocol.clock.ClockError`, returned from).
+
+        Each step takes in what arrived since the last one, stamped with this step's time (as a
+        simulated vehicle, which reads its socket once a step, does), and sends what is due; then
+        it sleeps to the next step, or to the next delivery if that is sooner. A delay is
+        therefore honest in the clock's seconds whatever the wall time, to within one step.
+        """
+        if not step_s > 0:
+            raise ValueError(f"step_s must be > 0, got {step_s}")
+        with self._lock:
+            self._clock = clock
+            self._t0_s = clock.now_s()
+        try:
+            while not self._stop.is_set():
+                self._take_in(self._readable(0.0))
+                wait_s = self._deliver_due()
+                clock.sleep_until(clock.now_s() + min(step_s, wait_s))
+        except ClockError as stopped:
+            _log.info("link relay: %s", stopped)
+
+    def _take_in(self, readable: list[socket.socket]) -> None:
+        for sock in readable:
+            if sock is self._ground.sock:
+                self._receive(self._ground, self._up)
+            elif sock is self._vehicle.sock:
+                self._receive(self._vehicle, self._down)
+            else:
+                self._serve_control()
 
     def start(self) -> None:
         """Relay in a background thread."""

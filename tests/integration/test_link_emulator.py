@@ -180,3 +180,42 @@ def test_bad_settings_name_source_and_field(tmp_path: Path) -> None:
     assert result.returncode == 2
     assert f"{config}: up: unknown link parameter 'lossy'" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+@pytest.mark.timeout(60)
+def test_on_the_lockstep_clock_delays_are_in_clock_seconds(
+    vehicle: socket.socket, ground: socket.socket, free_tcp_port: int
+) -> None:
+    """``--lockstep``: the emulator joins a lock-step master (here paced at 4 clock seconds per
+    wall second) after saying ready, delays a frame by exactly its 1 s in clock time (a relay on
+    the wall clock would take 4 clock seconds), and ends, with its statistics, when the clock
+    stops."""
+    from protocol.bus import ZenohBus, ZenohSettings
+    from protocol.clock import LockstepClockMaster, LockstepSettings
+
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port}"
+    router = ZenohBus.open(ZenohSettings(mode="router", listen_endpoints=(endpoint,)))
+    master = LockstepClockMaster(router, LockstepSettings(
+        step_s=0.02, real_time_factor=4.0, until_s=6.0, expected_participants=("link.uav1",)))
+    try:
+        master.start()
+        with spawn_link_emulator(
+            vehicle=vehicle.getsockname(),
+            extra_args=["--loss-01", "0", "--jitter-s", "0", "--delay-s", "1.0", "--rate-bps", "1e9",
+                        "--lockstep", "link.uav1", "--zenoh-connect", endpoint],
+        ) as emu:
+            _wait_for(lambda: master.now_s() > 0.5, "the clock to run")
+            sent_at_s = master.now_s()
+            ground.sendto(b"frame", ("127.0.0.1", emu.ground_port))
+            data, _ = vehicle.recvfrom(2048)
+            arrived_at_s = master.now_s()
+            summary = master.join(timeout_s=30.0)
+            stats = emu.stop()
+    finally:
+        master.close()
+        router.close()
+    assert data == b"frame"
+    assert stats is not None and stats["up"]["packets_out"] == 1
+    assert stats["up"]["latency_median_s"] == pytest.approx(1.0, abs=1e-6)  # + 0.14 us on the air
+    assert 0.9 < arrived_at_s - sent_at_s < 1.5  # a step to take it in, then its delay
+    assert summary.dropped == () and stats["elapsed_s"] == pytest.approx(6.0, abs=0.03)
