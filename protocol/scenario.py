@@ -247,9 +247,10 @@ class Uav(_Model):
     ``drain_factor`` is simulator truth (energy drawn x this); planners assume 1.
     ``companion_tuning`` selects the companion controller's weights: ``"nominal"``, or
     ``"poor"`` (thesis 8.3): position/path-tracking weights lowered and input-rate weights
-    raised by an order of magnitude, so the UAV turns late, overshoots turns and falls
-    behind the plan, which the replanning loop must notice and repair. The companion
-    defines the exact factors; the scenario only names the intent.
+    raised by an order of magnitude, meant to make the UAV turn late and fall behind its
+    plan for the replanning loop to repair (in the SITL it still tracks its refined
+    reference within a few seconds). The companion defines the exact factors; the scenario
+    only names the intent.
     """
 
     id: Id

@@ -46,8 +46,9 @@ def test_static_mission_with_each_planner(method: str, tmp_path: Path) -> None:
 
 def test_poorly_tuned_mpc_mission_completes(tmp_path: Path) -> None:
     """Thesis 8.3: UAV 2 flies the thesis NMPC badly tuned. The thesis needed a replan to hand the
-    delayed UAV's node to the other; here the replanning loop re-times a late UAV's route from
-    where it is (when it falls 12 s behind), and the mission must simply complete."""
+    delayed UAV's node to the other; here UAV 2 still tracks its reference within a few seconds
+    (a UAV that falls behind is re-timed from where it is), so no node changes UAV, and the
+    mission must complete with the thesis criteria and UAV 2's NMPC healthy throughout."""
     summary = fly_summary(SCENARIOS / "thesis_poor_mpc.toml", tmp_path / "run", timeout_s=180)
     assert_thesis_run_ok(summary)
     assert summary["companions"]["uav2"]["status"]["nmpc_healthy"]
