@@ -58,15 +58,17 @@ def fly(
     real_time_factor: Annotated[
         float,
         typer.Option(
-            "--real-time-factor", help="mission seconds per wall second (links are rescaled to stay honest)"
+            "--real-time-factor",
+            help="mission seconds per wall second (the lock-step clock's pace; on the wall clock the "
+            "links are rescaled to stay honest)",
         ),
     ] = 10.0,
     clock: Annotated[
         str,
         typer.Option(
             "--clock",
-            help="lockstep: simulator, companions and station step on one lock-step clock paced at "
-            "the real-time factor; wall: each paces itself on the wall clock",
+            help="lockstep: simulator, link emulators, companions and station step on one lock-step "
+            "clock paced at the real-time factor; wall: each paces itself on the wall clock",
         ),
     ] = "lockstep",
     until_s: Annotated[
