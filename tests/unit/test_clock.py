@@ -2,7 +2,6 @@
 
 import math
 import threading
-import time
 from collections.abc import Callable
 
 import pytest
@@ -225,11 +224,11 @@ def test_a_removed_participant_no_longer_holds_the_clock() -> None:
     settings = LockstepSettings(until_s=0.1, participant_timeout_s=60.0,
                                 expected_participants=("gone", "ok"))
     run = _Run(settings, {"ok": _periodic(0.01)}, bus=bus)
+    released = threading.Event()  # the clock has started: "gone" now holds it, running
+    bus.subscribe(clock_key(ClockRole.RELEASE, "gone"), lambda k, p: released.set())
     bus.publish(clock_key(ClockRole.JOIN, "gone"), encode(ClockJoin(participant_id="gone")))
     run.start()
-    deadline_s = time.monotonic() + 10.0
-    while run.master.participants != ("gone", "ok") and time.monotonic() < deadline_s:
-        time.sleep(0.01)
+    assert released.wait(10.0), "the master never started"
     run.master.remove("gone")
     summary = run.master.join(timeout_s=10.0)  # well before the 60 s timeout would drop it
     run.master.close()
