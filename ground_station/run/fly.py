@@ -80,7 +80,7 @@ from ground_station.ledger import DataLedger
 from ground_station.run.children import Child, ChildError, ChildGroup
 from ground_station.run.clock import LockstepMissionClock, MissionClock, ScaledWallClock
 from ground_station.run.custody import node_custody_from_events
-from ground_station.run.link_control import LinkControlError, link_stats, scale_to_mission_time
+from ground_station.run.link_control import scale_to_mission_time
 from ground_station.run.ports import HeldUdpBlocks, free_tcp_port
 from ground_station.run.station import Recovery, Station, StationError, StationWiring
 from ground_station.run.station_process import MODULE as STATION_MODULE
@@ -393,7 +393,7 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
                 out,
                 settings=agent_settings,
                 first_fix_timeout_s=settings.first_fix_timeout_s,
-                clock=None if bus is None or master is None else _join_as_station(bus, rtf),
+                clock=None if master is None else _join_as_station(bus, rtf),
                 real_time_factor=rtf,
             )
             run.started_s = station.agent.next_tick_s
@@ -441,12 +441,6 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
                 if master is not None and math.isfinite(loop_wall0):
                     mission_s = run.ended_s - run.started_s
                     run.pace_01 = mission_s / (rtf * max(time.monotonic() - loop_wall0, 1e-9))
-            if master is None:  # (on the lock-step clock the emulators serve their port only while it runs)
-                for uav_id, child in _links_of(children):
-                    try:
-                        run.link_stats[uav_id] = link_stats(int(child.ready["control_port"]))
-                    except (LinkControlError, OSError) as exc:
-                        run.link_stats[uav_id] = {"error": str(exc)}
             if run.station is not None and not run.station.closed:
                 run.endpoint_stats = run.station.endpoint_stats()
                 run.station.close()
@@ -462,8 +456,7 @@ def fly(scenario_path: Path, settings: FlySettings, *, on_tick: Any = None) -> F
                     _log.warning("lock-step clock: %s", exc)
                 _await_own_exits(children, CLOCK_STOP_EXIT_S)
             children.stop_all()
-            if master is not None:
-                _read_link_stats(run, out / "links")
+            _read_link_stats(run, out / "links")
             run.companions = _companion_outcomes(children, out, scenario.companion.controller)
             sim_events = next((c.events for c in children.children if c.name == "sim"), [])
             run.node_custody = node_custody_from_events(sim_events)
@@ -623,14 +616,6 @@ def _read_link_stats(run: FlyRun, links_dir: Path) -> None:
             continue
         run.link_stats[uav.id] = stats
         run.link_params[uav.id] = stats["params"]
-
-
-def _links_of(children: ChildGroup) -> list[tuple[str, Child]]:
-    return [
-        (c.name.removeprefix("link-"), c)
-        for c in children.children
-        if c.name.startswith("link-") and c.running
-    ]
 
 
 def parse_lose_uav(text: str) -> tuple[str, float]:

@@ -48,8 +48,3 @@ def scale_to_mission_time(port: int, real_time_factor: float) -> dict[str, dict[
         reply = link_command(port, "degrade", direction=direction, set=changes)
         out[direction] = reply["params"][0]
     return out
-
-
-def link_stats(port: int) -> dict[str, Any]:
-    stats: dict[str, Any] = link_command(port, "stats")["stats"]
-    return stats

@@ -261,7 +261,7 @@ class Station:
             # The downloads need the vehicles to answer: the clock moves on meanwhile (a lock-step
             # clock would otherwise hold the simulator until this station is done).
             while not all(f.done() for f in futures.values()):
-                clock.sleep_until(clock.now_s() + VEHICLE_POLL_WALL_S * clock.real_time_factor)
+                _pause(clock)
             downloads = {u: f.result() for u, f in futures.items()}
         current = agent.planner.current
         for uav_id in uav_ids:
@@ -402,5 +402,10 @@ def _fresh_telemetry(
             for msg in link.drain_telemetry():
                 seen[uav_id].apply(msg, scenario.ltp)
         if clock is not None:
-            clock.sleep_until(clock.now_s() + VEHICLE_POLL_WALL_S * clock.real_time_factor)
+            _pause(clock)
     return seen
+
+
+def _pause(clock: MissionClock) -> None:
+    """Let :data:`VEHICLE_POLL_WALL_S` pass on ``clock`` (the vehicles fly on meanwhile)."""
+    clock.sleep_until(clock.now_s() + VEHICLE_POLL_WALL_S * clock.real_time_factor)
