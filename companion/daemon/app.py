@@ -258,7 +258,8 @@ def _reactors(settings: CompanionSettings, scenario: Scenario, link: AutopilotLi
                      MpcSettings(ticks_per_step=n, dt_s=scenario.companion.dt_s,
                                  max_failures=settings.nmpc_max_failures,
                                  recover_steps=settings.nmpc_recover_steps,
-                                 wind_ned_m_s=scenario.wind.steady_ned_m_s))
+                                 wind_ned_m_s=scenario.wind.steady_ned_m_s),
+                     flight_log_path=settings.flight_log)
     resources = ResourceReactor(ResourceSettings(
         propulsion_capacity_j=uav.battery_propulsion_j, reserve_01=uav.battery_reserve_01,
         propulsion_j_per_m=scenario.planner.propulsion_j_per_m, buffer_capacity_bits=uav.buffer_bits,

@@ -30,6 +30,7 @@ import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -51,7 +52,8 @@ from companion.daemon.timelines import (
     vec3,
 )
 from companion.nmpc.flyable import EntryState
-from companion.nmpc.types import AircraftState, AttitudeSetpoint
+from companion.nmpc.types import AircraftState, AttitudeSetpoint, logged_state_values
+from protocol.flight_log import Channel, FlightLogWriter
 from protocol.plan import NavToken, Predicate, UavPlan
 from protocol.trex import Interval, Reactor, Token
 
@@ -66,6 +68,12 @@ class Controller(Protocol):
     def prepare(self, t_s: float) -> None: ...
 
     def feedback(self, t_s: float, state: AircraftState) -> AttitudeSetpoint: ...
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def log_channels(self) -> tuple[tuple[Channel, ...], tuple[Channel, ...]]: ...
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -116,7 +124,7 @@ class MpcReactor(Reactor):
     """See the module docstring. ``make_controller`` builds a fresh NMPC (again after an error)."""
 
     def __init__(self, uav_id: str, make_controller: Callable[[], Controller], settings: MpcSettings, *,
-                 name: str = "mpc") -> None:
+                 name: str = "mpc", flight_log_path: Path | None = None) -> None:
         super().__init__(name, internal_timelines=(NAV,), external_timelines=(STATE, CONTROL, PLAN),
                          latency_ticks=settings.ticks_per_step, lookahead_ticks=settings.ticks_per_step)
         self.uav_id = uav_id
@@ -138,6 +146,8 @@ class MpcReactor(Reactor):
         self._progress_index: int | None = None
         self.reference_entry: EntryState | None = None
         self.stats = MpcStats()
+        self._flight_log_path = flight_log_path
+        self._flight_log: FlightLogWriter | None = None
 
     # --- inputs -------------------------------------------------------------------------------
 
@@ -223,7 +233,9 @@ class MpcReactor(Reactor):
                 self.reference_entry = entry if isinstance(entry, EntryState) else None
             wall0 = time.perf_counter()
             setpoint = ctl.feedback(t_s, state)
-            self.stats.feedback_wall_s.append(time.perf_counter() - wall0)
+            feedback_s = time.perf_counter() - wall0
+            self.stats.feedback_wall_s.append(feedback_s)
+            self._log_step(ctl, t_s, state, setpoint, feedback_s)
         except Exception as exc:  # any solver or model error: the controller is rebuilt next step
             _log.warning("NMPC step at %.2f s failed: %s", t_s, exc)
             self._controller = None
@@ -241,6 +253,26 @@ class MpcReactor(Reactor):
             _log.info("NMPC healthy again at %.2f s", t_s)
             self._healthy = True
         return setpoint
+
+    def _log_step(self, ctl: Controller, t_s: float, state: AircraftState, setpoint: AttitudeSetpoint,
+                  feedback_s: float) -> None:
+        """One row of the flight log (opened at the first step, with this NMPC's channels)."""
+        if self._flight_log_path is None:
+            return
+        if self._flight_log is None:
+            inputs, states = ctl.log_channels
+            self._flight_log = FlightLogWriter(self._flight_log_path, uav_id=self.uav_id,
+                                               formulation=ctl.name, dt_s=self.settings.dt_s,
+                                               inputs=inputs, states=states)
+        prepare = self.stats.prepare_wall_s
+        self._flight_log.record(t_s, logged_state_values(state), setpoint.inputs, feedback_s=feedback_s,
+                                prepare_s=prepare[-1] if prepare else None)
+
+    def close(self) -> None:
+        """Close the flight log, if one is open."""
+        if self._flight_log is not None:
+            self._flight_log.close()
+        super().close()
 
     def _fail(self, t_s: float, reason: str) -> None:
         self.stats.failures += 1

@@ -41,6 +41,8 @@ class CompanionSettings(ZenohAccessSettings, BaseSettings):
                                                 "the radio (data reactor) and the lock-step clock")
     state_dir: Path | None = Field(None, description="directory for the plan and custody state (resume)")
     status_file: Path | None = Field(None, description="JSON file rewritten every second with counters")
+    flight_log: Path | None = Field(None, description="JSON-lines file of every NMPC step: states, inputs, "
+                                                      "their limits and trim, solve times")
     clock: Literal["wall", "lockstep"] = Field(
         "wall", description="wall: align with the autopilot's time; lockstep: simulation clock on zenoh")
     time_scale: float = Field(1.0, gt=0.0, le=100.0, description="mission seconds per wall second of "

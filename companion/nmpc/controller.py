@@ -28,6 +28,7 @@ from companion.nmpc.formulations import Formulation, stage_params
 from companion.nmpc.reference import BlendSettings, HermiteReference, Reference, switch_reference
 from companion.nmpc.rti import RtiResult, RtiSettings, RtiSolver
 from companion.nmpc.types import AircraftState, AttitudeSetpoint
+from protocol.flight_log import Channel
 from protocol.plan import UavPlan
 
 FloatArray = NDArray[np.float64]
@@ -155,6 +156,16 @@ class NmpcController:
         setpoint = self.feedback(t_s, state)
         self.prepare(t_s + self.spec.dt_s)
         return setpoint
+
+    @property
+    def name(self) -> str:
+        """The formulation's name (``thesis`` or ``guidance``)."""
+        return self.spec.name
+
+    @property
+    def log_channels(self) -> tuple[tuple[Channel, ...], tuple[Channel, ...]]:
+        """(inputs, states) the flight log records of this NMPC, with their bounds and trim."""
+        return self.formulation.input_channels, self.formulation.state_channels
 
     @property
     def timing(self) -> StepTiming:

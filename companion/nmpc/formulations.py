@@ -24,7 +24,8 @@ from companion.model.thesis_model import ThesisModel
 from companion.model.x8 import rotation_frd_to_ned
 from companion.nmpc.ocp import OcpSpec, rk4_substeps
 from companion.nmpc.rti import RtiResult
-from companion.nmpc.types import AircraftState, AttitudeSetpoint
+from companion.nmpc.types import AircraftState, AttitudeSetpoint, logged_state_channels
+from protocol.flight_log import Channel
 
 FloatArray = NDArray[np.float64]
 N_PARAMS = 9  # wind_ned (3), pos_ref_ned (3), vel_ref_ned (3)
@@ -34,6 +35,8 @@ class Formulation(Protocol):
     """What :class:`~companion.nmpc.controller.NmpcController` needs from a formulation."""
 
     spec: OcpSpec
+    input_channels: tuple[Channel, ...]  # the inputs u, in order, with their hard bounds and trim
+    state_channels: tuple[Channel, ...]  # :data:`LOGGED_STATES`, with the soft bounds and trim
 
     def state_vector(self, state: AircraftState) -> FloatArray: ...
 
@@ -131,6 +134,15 @@ class GuidanceFormulation:
             slack_quadratic=0.0,
         )
         self._last_psi = 0.0
+        self.input_channels: tuple[Channel, ...] = (
+            Channel(name="roll_cmd_rad", lo=-s.roll_max_rad, hi=s.roll_max_rad, trim=0.0),
+            Channel(name="flight_path_cmd_rad", lo=-s.gamma_max_rad, hi=s.gamma_max_rad, trim=0.0),
+            Channel(name="airspeed_cmd_m_s", lo=v_lo, hi=v_hi, trim=s.cruise_airspeed_m_s),
+        )
+        self.state_channels = logged_state_channels(
+            airspeed_m_s=(v_lo, v_hi), roll_max_rad=s.roll_max_rad, pitch_max_rad=None,
+            trim_airspeed_m_s=s.cruise_airspeed_m_s, trim_pitch_rad=s.alpha_trim_rad,
+        )
 
     def state_vector(self, state: AircraftState) -> FloatArray:
         vn, ve, vd = state.vel_air_ned_m_s
@@ -157,6 +169,7 @@ class GuidanceFormulation:
             airspeed_m_s=airspeed_cmd,
             flight_path_rad=gamma_cmd,
             los_target_ned_m=(float(los[0]), float(los[1]), float(los[2])),
+            inputs=tuple(float(v) for v in result.u_applied),
             fallback=result.fallback,
         )
 
@@ -259,6 +272,15 @@ class ThesisFormulation:
             slack_quadratic=s.slack_quadratic,
         )
         self._last_psi = 0.0
+        self.input_channels: tuple[Channel, ...] = (
+            Channel(name="elevator_rad", lo=-elevator_max, hi=elevator_max, trim=float(u_trim[0])),
+            Channel(name="aileron_rad", lo=-aileron_max, hi=aileron_max, trim=float(u_trim[1])),
+            Channel(name="throttle_01", lo=t_lo, hi=t_hi, trim=float(u_trim[2])),
+        )
+        self.state_channels = logged_state_channels(
+            airspeed_m_s=s.u_range_m_s, roll_max_rad=roll_max, pitch_max_rad=pitch_max,
+            trim_airspeed_m_s=model.trim.airspeed_m_s, trim_pitch_rad=model.trim.alpha_rad,
+        )
         # The body-frame air velocity of a state estimate ``[phi, theta, psi, vel_air_ned (3)]``:
         # one casadi evaluation on bound buffers per feedback (no per-call conversions).
         att_vel = ca.SX.sym("att_vel", 6)
@@ -296,5 +318,6 @@ class ThesisFormulation:
             yaw_rad=float(x1[5]),
             body_rates_frd_rad_s=(float(x1[6]), float(x1[7]), float(x1[8])),
             thrust_01=float(result.u_applied[2]),
+            inputs=tuple(float(v) for v in result.u_applied),
             fallback=result.fallback,
         )

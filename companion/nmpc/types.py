@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from protocol.flight_log import Channel
 
 Vec3 = tuple[float, float, float]
 
@@ -43,6 +46,7 @@ class AttitudeSetpoint:
     airspeed_m_s: float | None = None
     flight_path_rad: float | None = None
     los_target_ned_m: Vec3 | None = None
+    inputs: tuple[float, ...] = ()  # the formulation's input vector u as applied (for the flight log)
     fallback: str | None = None
 
     def quaternion_wxyz(self) -> tuple[float, float, float, float]:
@@ -56,3 +60,26 @@ class AttitudeSetpoint:
             float(cr * sp_ * cy + sr * cp * sy),
             float(cr * cp * sy - sr * sp_ * cy),
         )
+
+
+LOGGED_STATES = ("airspeed_m_s", "roll_rad", "pitch_rad", "altitude_m")
+"""The states the flight log records per NMPC step, whatever the formulation."""
+
+
+def logged_state_values(state: AircraftState) -> tuple[float, float, float, float]:
+    """:data:`LOGGED_STATES` of a state estimate (altitude is ``-D`` of the NED origin)."""
+    return (math.hypot(*state.vel_air_ned_m_s), state.roll_rad, state.pitch_rad, -state.pos_ned_m[2])
+
+
+def logged_state_channels(*, airspeed_m_s: tuple[float, float], roll_max_rad: float,
+                          pitch_max_rad: float | None, trim_airspeed_m_s: float,
+                          trim_pitch_rad: float) -> tuple[Channel, ...]:
+    """:data:`LOGGED_STATES` with a formulation's bounds on them (soft or enforced through its
+    commands) and its trim; the altitude has neither (it is tracked, not bounded)."""
+    pitch_lo = None if pitch_max_rad is None else -pitch_max_rad
+    return (
+        Channel(name="airspeed_m_s", lo=airspeed_m_s[0], hi=airspeed_m_s[1], trim=trim_airspeed_m_s),
+        Channel(name="roll_rad", lo=-roll_max_rad, hi=roll_max_rad, trim=0.0),
+        Channel(name="pitch_rad", lo=pitch_lo, hi=pitch_max_rad, trim=trim_pitch_rad),
+        Channel(name="altitude_m"),
+    )

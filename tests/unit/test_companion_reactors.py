@@ -20,6 +20,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
+import numpy as np
 import pytest
 
 from companion.daemon.data import CUSTODY_ADAPTER, DataReactor, DataSettings, RadioNode, message_name
@@ -51,6 +52,7 @@ from companion.nmpc.types import AircraftState, AttitudeSetpoint
 from protocol.bus import InMemoryBus
 from protocol.clock import ManualClock
 from protocol.codec import Codec, RadioFrame
+from protocol.flight_log import Channel, read_flight_log
 from protocol.frames import LocalTangentPlane, to_lat_e7, to_lon_e7
 from protocol.keys import radio_tx_key
 from protocol.mavlink import ampe_dialect
@@ -139,6 +141,14 @@ class FlakyController:
     def prepare(self, t_s: float) -> None:
         self.inner.prepare(t_s)
 
+    @property
+    def name(self) -> str:
+        return self.inner.name
+
+    @property
+    def log_channels(self) -> tuple[tuple[Channel, ...], tuple[Channel, ...]]:
+        return self.inner.log_channels
+
     def feedback(self, t_s: float, state: AircraftState) -> AttitudeSetpoint:
         self.good_steps -= 1
         if self.good_steps < 0:
@@ -160,11 +170,12 @@ def guidance(tmp_path: Path) -> NmpcController:
                                            feedback_deadline_s=10.0))
 
 
-def flight_agent(autopilot: FakeAutopilot, make_controller: Any,
-                 clock: ManualClock) -> tuple[Agent, NavigatorReactor, MpcReactor]:
+def flight_agent(autopilot: FakeAutopilot, make_controller: Any, clock: ManualClock,
+                 flight_log: Path | None = None) -> tuple[Agent, NavigatorReactor, MpcReactor]:
     link = AutopilotLink(autopilot, system_id=1)
     nav = NavigatorReactor(link, TelemetryFold(LTP, autopilot_sysid=1))
-    mpc = MpcReactor("uav1", make_controller, MpcSettings(ticks_per_step=TICKS, dt_s=DT_S, max_failures=3))
+    mpc = MpcReactor("uav1", make_controller, MpcSettings(ticks_per_step=TICKS, dt_s=DT_S, max_failures=3),
+                     flight_log_path=flight_log)
     planner = PlanReactor(FixedIntake(straight_plan()), None)
     agent = Agent("uav1", clock, period_s=PERIOD_S, reactors=[nav, planner, mpc], start_s=0.0,
                   deliberation_wait_s=None)
@@ -208,6 +219,35 @@ def test_plan_goals_give_nmpc_setpoints_at_the_nmpc_rate_and_attitude_targets_ev
     applied = agent.timeline(CONTROL).current
     assert applied is not None and applied.predicate == P_CONTROL
     assert applied.params["mode"] == PlaneMode.GUIDED
+
+
+def test_the_flight_log_has_a_row_per_nmpc_step_with_the_inputs_applied_within_their_bounds(
+    tmp_path: Path,
+) -> None:
+    """The guidance NMPC flying the straight plan: one log row per good step, in the header's
+    channel order (roll, flight-path and airspeed commands with the formulation's hard bounds and
+    trim), states from the telemetry it fed back on; a step that failed is not logged."""
+    clock = ManualClock()
+    autopilot = FakeAutopilot(mode=PlaneMode.AUTO)
+    flaky = FlakyController(guidance(tmp_path), good_steps=12)
+    path = tmp_path / "log" / "uav1.jsonl"
+    agent, _nav, mpc = flight_agent(autopilot, lambda: flaky, clock, flight_log=path)
+    with agent:
+        fly(agent, autopilot, clock, 14 * TICKS)  # twelve good steps, then failures
+    log = read_flight_log(path)
+    assert (log.uav_id, log.formulation, log.dt_s) == ("uav1", "guidance", DT_S)
+    assert [c.name for c in log.inputs] == ["roll_cmd_rad", "flight_path_cmd_rad", "airspeed_cmd_m_s"]
+    assert [c.name for c in log.states] == ["airspeed_m_s", "roll_rad", "pitch_rad", "altitude_m"]
+    settings = GuidanceSettings()
+    assert log.inputs[0].hi == pytest.approx(settings.roll_max_rad)
+    assert log.inputs[2].trim == settings.cruise_airspeed_m_s
+    assert mpc.stats.failures > 0 and log.t_s.size == 12 == mpc.stats.steps
+    assert np.allclose(np.diff(log.t_s), DT_S)
+    lo = np.array([c.lo for c in log.inputs])
+    hi = np.array([c.hi for c in log.inputs])
+    assert np.all(log.input_values >= lo - 1e-9) and np.all(log.input_values <= hi + 1e-9)
+    assert np.all(np.abs(log.state_values[:, 3] - 100.0) < 5.0)  # the fake autopilot holds 100 m
+    assert np.all(log.feedback_ms > 0.0) and np.isfinite(log.prepare_ms[1:]).all()
 
 
 def test_a_failing_nmpc_hands_the_vehicle_back_to_auto(tmp_path: Path) -> None:
