@@ -551,6 +551,8 @@ def _start_companions(
                 str(out / "companions" / uav_id),
                 "--status-file",
                 str(out / "companions" / f"{uav_id}.status.json"),
+                "--flight-log",
+                str(flight_log_path(out, uav_id)),
             ],
             log_path=out / "logs" / f"companion-{uav_id}.log",
             ready_timeout_s=COMPANION_READY_TIMEOUT_S,
@@ -558,6 +560,11 @@ def _start_companions(
 
     with ThreadPoolExecutor(max_workers=len(vehicles)) as pool:
         list(pool.map(start, vehicles))  # the first ChildError is raised here
+
+
+def flight_log_path(out: Path, uav_id: str) -> Path:
+    """Where the companion of ``uav_id`` writes its flight log (:mod:`protocol.flight_log`)."""
+    return out / "companions" / f"{uav_id}.flight.jsonl"
 
 
 def _companion_outcomes(children: ChildGroup, out: Path, controller: str) -> dict[str, Any]:

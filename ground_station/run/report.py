@@ -13,12 +13,15 @@ Layout::
     plots/paths.png           planned and flown paths, nodes, base and area per replan
     plots/battery.png         propulsion energy over mission time, observed and planned
     plots/planner_times.png   planner wall time per deliberation
+    plots/nmpc_<uav>.png      the UAV's states and NMPC inputs against trim and limits
+    plots/nmpc_times.png      NMPC feedback and preparation wall time per step
     station/state.json        what the ground station must not forget across a crash (its
                               plans, records, collected nodes, each vehicle's mission CRC)
     ledger.jsonl              the base station's data ledger
     links/<uav>.json          the link emulator's final statistics
     companions/<uav>/         each companion's plan and custody state; <uav>.status.json its
-                              last status (mode, NMPC statistics, custody)
+                              last status (mode, NMPC statistics, custody);
+                              <uav>.flight.jsonl its flight log (every NMPC step)
     logs/                     the children's error output; ground_station.log
 """
 
@@ -34,7 +37,8 @@ from typing import Any
 from ground_station.agent.common import CommonAgent
 from ground_station.agent.telemetry import TrackPoint
 from ground_station.run.custody import custody_accounting
-from ground_station.run.fly import FlyRun
+from ground_station.run.fly import FlyRun, flight_log_path
+from ground_station.run.nmpc_plots import read_flight_logs, write_nmpc_plots
 from ground_station.run.plots import write_plots
 from ground_station.run.safety import safety_summary
 from protocol.mission import MAV_CMD_NAV_WAYPOINT, write_qgc_plan, write_wpl
@@ -59,6 +63,14 @@ def write_run_folder(run: FlyRun) -> dict[str, Any]:
                 write_qgc_plan(missions_dir / f"{uav_id}.plan", items)
                 write_wpl(missions_dir / f"{uav_id}.waypoints", items)
         write_plots(run, agent, out / "plots")
+    log_paths = {u.id: flight_log_path(out, u.id) for u in run.scenario.uavs}
+    logs, missing = read_flight_logs(log_paths)
+    write_nmpc_plots(logs, out / "plots")
+    summary["flight_logs"] = {
+        **{uav_id: {"path": str(log_paths[uav_id]), "steps": int(log.t_s.size)}
+           for uav_id, log in logs.items()},
+        **{uav_id: {"error": why} for uav_id, why in missing.items()},
+    }
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
     return summary
 

@@ -9,9 +9,11 @@ import signal
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import psutil
 import pytest
 
+from protocol.flight_log import read_flight_log
 from protocol.mission import read_qgc_plan, read_wpl
 from protocol.scenario import load_scenario
 from tests.integration._helpers.custody import assert_custody_balanced
@@ -59,6 +61,7 @@ def test_fly_thesis_static_to_completion(tmp_path: Path) -> None:
     assert {r["collected_s"] - r["started_s"] for r in summary["replans"]} == {latency_s}
     for uav_id, companion in summary["companions"].items():
         assert companion["exit_code"] == 0 and companion["stopped"] is not None, (uav_id, companion)
+    companion_steps = {u: int(c["status"]["nmpc"]["steps"]) for u, c in summary["companions"].items()}
     adopted = [r["plan_id"] for r in summary["replans"] if r["adopted"]]
     assert sorted(p.name for p in (out / "plans").iterdir()) == sorted(f"plan-{k}.json" for k in adopted)
     collected = {n: v["collected_by"] for n, v in summary["nodes"].items()}
@@ -87,7 +90,14 @@ def test_fly_thesis_static_to_completion(tmp_path: Path) -> None:
         assert link["up"]["packets_out"] > 0 and link["down"]["packets_out"] > 0, link
         in_mission_time = summary["links_in_mission_time"][uav_id]
         assert 0.0 < in_mission_time["down"]["latency_median_s"] < 1.0  # rfd900: tens of ms
-    for plot in ("paths", "battery", "planner_times"):
+        # The companion's flight log: every NMPC step it ran, the inputs inside their hard bounds.
+        log = read_flight_log(out / "companions" / f"{uav_id}.flight.jsonl")
+        assert summary["flight_logs"][uav_id]["steps"] == log.t_s.size == companion_steps[uav_id]
+        lo, hi = np.array([c.lo for c in log.inputs]), np.array([c.hi for c in log.inputs])
+        assert np.all(log.input_values >= lo - 1e-6) and np.all(log.input_values <= hi + 1e-6)
+        assert np.all(np.abs(log.state_values[:, 3] - 100.0) < 20.0)  # the mission altitude, 100 m
+    plots = ("paths", "battery", "planner_times", "nmpc_times", *(f"nmpc_{u}" for u in summary["uavs"]))
+    for plot in plots:
         assert (out / "plots" / f"{plot}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (out / "ledger.jsonl").exists()
     assert_custody_balanced(summary)  # collected = delivered + still held, by message id
