@@ -52,6 +52,7 @@ from companion.daemon.timelines import (
     vec3,
 )
 from companion.nmpc.flyable import EntryState
+from companion.nmpc.reference import Reference, tracking_errors
 from companion.nmpc.types import AircraftState, AttitudeSetpoint, logged_state_values
 from protocol.flight_log import Channel, FlightLogWriter
 from protocol.plan import NavToken, Predicate, UavPlan
@@ -68,6 +69,8 @@ class Controller(Protocol):
     def prepare(self, t_s: float) -> None: ...
 
     def feedback(self, t_s: float, state: AircraftState) -> AttitudeSetpoint: ...
+
+    reference: Reference | None  # the timed reference being tracked, once one is set
 
     @property
     def name(self) -> str: ...
@@ -264,9 +267,11 @@ class MpcReactor(Reactor):
             self._flight_log = FlightLogWriter(self._flight_log_path, uav_id=self.uav_id,
                                                formulation=ctl.name, dt_s=self.settings.dt_s,
                                                inputs=inputs, states=states)
+        ref = ctl.reference
+        error_m, ahead_s = (math.nan, math.nan) if ref is None else tracking_errors(ref, t_s, state.pos_ned_m)
         prepare = self.stats.prepare_wall_s
-        self._flight_log.record(t_s, logged_state_values(state), setpoint.inputs, feedback_s=feedback_s,
-                                prepare_s=prepare[-1] if prepare else None)
+        self._flight_log.record(t_s, logged_state_values(state, error_m, ahead_s), setpoint.inputs,
+                                feedback_s=feedback_s, prepare_s=prepare[-1] if prepare else None)
 
     def close(self) -> None:
         """Close the flight log, if one is open."""

@@ -27,6 +27,18 @@ class Reference(Protocol):
     def sample(self, t_s: FloatArray) -> tuple[FloatArray, FloatArray]: ...
 
 
+def tracking_errors(reference: Reference, t_s: float,
+                    pos_ned_m: tuple[float, float, float]) -> tuple[float, float]:
+    """Horizontal distance (m) from the reference's position at ``t_s``, and how far ahead of it
+    along its course the UAV is in seconds at its speed (< 0: behind; NaN when the reference
+    stands still)."""
+    ref_pos, ref_vel = reference.sample(np.array([t_s]))
+    offset = np.asarray(pos_ned_m[:2], dtype=float) - ref_pos[0, :2]
+    speed_sq = float(ref_vel[0, 0] ** 2 + ref_vel[0, 1] ** 2)
+    along_s = float(offset @ ref_vel[0, :2]) / speed_sq if speed_sq > 1.0 else float("nan")
+    return float(np.hypot(offset[0], offset[1])), along_s
+
+
 class ReferenceError(ValueError):
     """A plan path that cannot serve as a reference (too short, times not increasing, non-finite)."""
 

@@ -62,24 +62,32 @@ class AttitudeSetpoint:
         )
 
 
-LOGGED_STATES = ("airspeed_m_s", "roll_rad", "pitch_rad", "altitude_m")
-"""The states the flight log records per NMPC step, whatever the formulation."""
+LOGGED_STATES = (
+    "airspeed_m_s", "roll_rad", "pitch_rad", "altitude_m", "tracking_error_m", "ahead_of_reference_s",
+)
+"""What the flight log records of the UAV per NMPC step, whatever the formulation: the state
+estimate fed back on, and how far it is from the timed reference (horizontally, and ahead of it
+along its course in seconds; < 0 behind)."""
 
 
-def logged_state_values(state: AircraftState) -> tuple[float, float, float, float]:
+def logged_state_values(state: AircraftState, tracking_error_m: float,
+                        ahead_s: float) -> tuple[float, float, float, float, float, float]:
     """:data:`LOGGED_STATES` of a state estimate (altitude is ``-D`` of the NED origin)."""
-    return (math.hypot(*state.vel_air_ned_m_s), state.roll_rad, state.pitch_rad, -state.pos_ned_m[2])
+    return (math.hypot(*state.vel_air_ned_m_s), state.roll_rad, state.pitch_rad, -state.pos_ned_m[2],
+            tracking_error_m, ahead_s)
 
 
 def logged_state_channels(*, airspeed_m_s: tuple[float, float], roll_max_rad: float,
                           pitch_max_rad: float | None, trim_airspeed_m_s: float,
                           trim_pitch_rad: float) -> tuple[Channel, ...]:
     """:data:`LOGGED_STATES` with a formulation's bounds on them (soft or enforced through its
-    commands) and its trim; the altitude has neither (it is tracked, not bounded)."""
+    commands) and its trim; altitude and the tracking errors have neither."""
     pitch_lo = None if pitch_max_rad is None else -pitch_max_rad
     return (
         Channel(name="airspeed_m_s", lo=airspeed_m_s[0], hi=airspeed_m_s[1], trim=trim_airspeed_m_s),
         Channel(name="roll_rad", lo=-roll_max_rad, hi=roll_max_rad, trim=0.0),
         Channel(name="pitch_rad", lo=pitch_lo, hi=pitch_max_rad, trim=trim_pitch_rad),
         Channel(name="altitude_m"),
+        Channel(name="tracking_error_m"),
+        Channel(name="ahead_of_reference_s", trim=0.0),
     )

@@ -47,8 +47,9 @@ from companion.nmpc.codegen import CodegenSettings
 from companion.nmpc.controller import NmpcController
 from companion.nmpc.factory import guidance_controller
 from companion.nmpc.formulations import GuidanceSettings
+from companion.nmpc.reference import Reference
 from companion.nmpc.rti import RtiSettings
-from companion.nmpc.types import AircraftState, AttitudeSetpoint
+from companion.nmpc.types import LOGGED_STATES, AircraftState, AttitudeSetpoint
 from protocol.bus import InMemoryBus
 from protocol.clock import ManualClock
 from protocol.codec import Codec, RadioFrame
@@ -140,6 +141,10 @@ class FlakyController:
 
     def prepare(self, t_s: float) -> None:
         self.inner.prepare(t_s)
+
+    @property
+    def reference(self) -> Reference | None:
+        return self.inner.reference
 
     @property
     def name(self) -> str:
@@ -237,7 +242,7 @@ def test_the_flight_log_has_a_row_per_nmpc_step_with_the_inputs_applied_within_t
     log = read_flight_log(path)
     assert (log.uav_id, log.formulation, log.dt_s) == ("uav1", "guidance", DT_S)
     assert [c.name for c in log.inputs] == ["roll_cmd_rad", "flight_path_cmd_rad", "airspeed_cmd_m_s"]
-    assert [c.name for c in log.states] == ["airspeed_m_s", "roll_rad", "pitch_rad", "altitude_m"]
+    assert [c.name for c in log.states] == list(LOGGED_STATES)
     settings = GuidanceSettings()
     assert log.inputs[0].hi == pytest.approx(settings.roll_max_rad)
     assert log.inputs[2].trim == settings.cruise_airspeed_m_s
@@ -247,6 +252,8 @@ def test_the_flight_log_has_a_row_per_nmpc_step_with_the_inputs_applied_within_t
     hi = np.array([c.hi for c in log.inputs])
     assert np.all(log.input_values >= lo - 1e-9) and np.all(log.input_values <= hi + 1e-9)
     assert np.all(np.abs(log.state_values[:, 3] - 100.0) < 5.0)  # the fake autopilot holds 100 m
+    # The fake autopilot flies the NMPC's commands along the plan: close to the reference, on time.
+    assert np.all(log.state_values[:, 4] < 30.0) and np.all(np.abs(log.state_values[:, 5]) < 2.0)
     assert np.all(log.feedback_ms > 0.0) and np.isfinite(log.prepare_ms[1:]).all()
 
 
