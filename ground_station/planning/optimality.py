@@ -10,17 +10,24 @@ collision, data flow) and relaxing the sectors only removes constraints. Enumera
 ground speed, which no plan can beat — gives per UAV and node set ``L_p(S, F)``, the least
 bound with home at F; the least ``gamma * max_p F_p + sum_p L_p(S_p, F_p)`` over assignments
 is then a lower bound on every plan's objective, with or without data flow (whose parts add
-constraints, not costs). The same enumeration rounds each leaf's relaxed velocities to
-sectors and solves the LP again, a feasible path per leaf, so the best combination is also a
-plan (checked by the validator: anti-collision is not in the per-UAV model; paths that come
-too close are re-timed jointly with the anti-collision boxes); its objective and the bound
-make a proven gap.
+constraints, not costs). Where the anti-collision box is wider than two visit boxes on every
+axis, the F_p are moreover distinct: two UAVs first home at the same step are both in the
+base's box at that step, and that step counts for anti-collision (5.24, as the validator
+checks). Home at the horizon's end costs no deceleration to holding station, so without
+this every UAV's least bound is often at the last step, which only one of them can have.
+The same enumeration rounds each leaf's relaxed velocities to sectors and solves the LP
+again, a feasible path per leaf, so the best combination is also a plan (checked by the
+validator: anti-collision is not in the per-UAV model; paths that come too close are
+re-timed jointly with the anti-collision boxes); its objective and the bound make a proven
+gap.
 
 The relaxed LP is weak where a leg has more time than it needs: it flies slowly, straight,
-where a real UAV (never below v_min) must turn to waste the distance. The leaves that set the
-bound are therefore refined, best first: first with leg cuts (per leg the least turning
-within it, :mod:`~ground_station.planning.legs`, a small exact MILP per (from, to, steps)
-shared by every leaf), then as a single-UAV MILP with sectors integer and the same cuts.
+where a real UAV (never below v_min) must turn to waste the distance, and at the stops, where
+it turns slowly. The leaves that set the bound are therefore refined, best first: first with
+leg cuts (per leg the least turning within it, :mod:`~ground_station.planning.legs`, a small
+exact MILP per (from, to, steps) shared by every leaf), then with the speed sectors integer
+at the stops (:meth:`~ground_station.planning.timing.UavTimingModel.turn_bound`, a small
+MILP), then as a single-UAV MILP with sectors integer at every step and the same cuts.
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 from ground_station.planning.legs import LegBounds
 from ground_station.planning.problem import PlanningProblem
@@ -111,7 +119,7 @@ def leaf_count(problem: PlanningProblem, cap: int) -> int:
     return total
 
 
-RELAXED, LEG_CUTS, EXACT = 0, 1, 2  # how far a leaf's bound has been refined
+RELAXED, LEG_CUTS, TURNS, EXACT = 0, 1, 2, 3  # how far a leaf's bound has been refined
 
 
 @dataclass
@@ -122,7 +130,8 @@ class _Leaf:
     steps: tuple[int, ...]
     finish: int
     bound: float
-    stage: int = RELAXED  # LEG_CUTS: the LP with the leg cuts; EXACT: solved as a MILP
+    stage: int = RELAXED  # LEG_CUTS: the LP with the leg cuts; TURNS: sectors integer at the
+    # stops; EXACT: solved as a MILP
     proven: bool = False  # and its optimum proven (its bound is exact)
     leg_costs: list[float] | None = None
 
@@ -159,9 +168,16 @@ def leg_costs(
 
 
 def _refine(
-    problem: PlanningProblem, legs: LegBounds, tables: _Tables, leaf: _Leaf, until: float, leaf_time_s: float
+    problem: PlanningProblem,
+    legs: LegBounds,
+    tables: _Tables,
+    leaf: _Leaf,
+    until: float,
+    leaf_time_s: float,
+    turn_time_s: float,
 ) -> None:
-    """Raise one leaf's bound one stage: the leg cuts first, then the exact MILP (with them)."""
+    """Raise one leaf's bound one stage: the leg cuts first, then the sectors integer at the
+    stops, then the exact MILP (all with the leg cuts)."""
     if leaf.stage == RELAXED:
         leaf.stage = LEG_CUTS
         leaf.leg_costs = leg_costs(problem, legs, leaf.model, leaf.steps, leaf.finish, until)
@@ -171,6 +187,13 @@ def _refine(
             else leaf.model.bound_with_legs(leaf.steps, leaf.finish, leaf.leg_costs)
         )
         leaf.bound = math.inf if got is None else max(leaf.bound, got)
+        return
+    assert leaf.leg_costs is not None
+    if leaf.stage == LEG_CUTS:
+        leaf.stage = TURNS
+        limit = min(turn_time_s, until - time.perf_counter())
+        turned = leaf.model.turn_bound(leaf.steps, leaf.finish, limit, leaf.leg_costs)
+        leaf.bound = math.inf if turned is None else max(leaf.bound, turned)
         return
     leaf.stage = EXACT  # solved once: proven, or its bound raised as far as its time allowed
     exact = leaf.model.solve_exact(
@@ -201,13 +224,18 @@ class _Tables:
         if f not in p_f or timed.acceleration < p_f[f].acceleration:
             p_f[f] = timed
 
-    def least_by_cap(self, key: Key, n_steps: int) -> list[_Leaf | None]:
-        """Per cap 0..n_steps the leaf of least bound with home by the cap (None: no leaf)."""
+    def least_by_finish(self, key: Key, n_steps: int) -> list[_Leaf | None]:
+        """Per home step 0..n_steps the leaf of least bound home at that step (None: no leaf)."""
         out: list[_Leaf | None] = [None] * (n_steps + 1)
         for lf in self.leaves.get(key, ()):
             cur = out[lf.finish]
             if cur is None or lf.bound < cur.bound:
                 out[lf.finish] = lf
+        return out
+
+    def least_by_cap(self, key: Key, n_steps: int) -> list[_Leaf | None]:
+        """Per cap 0..n_steps the leaf of least bound with home by the cap (None: no leaf)."""
+        out = self.least_by_finish(key, n_steps)
         for cap in range(1, n_steps + 1):
             prev, cur = out[cap - 1], out[cap]
             if prev is not None and (cur is None or prev.bound < cur.bound):
@@ -227,12 +255,58 @@ def _assignments(problem: PlanningProblem) -> list[list[Key]]:
     ]
 
 
-def _lower_bound(problem: PlanningProblem, tables: _Tables) -> tuple[float, list[_Leaf]]:
-    """The least ``gamma * cap + sum of least leaf bounds`` and the leaves that give it."""
-    gamma = problem.params.gamma_finish
+def distinct_finishes(problem: PlanningProblem) -> bool:
+    """Whether no two UAVs can first get home at the same step: both would then be in the
+    base's box (half-width d_wp), closer than the anti-collision box on every axis, at a step
+    that counts for anti-collision (5.24 is relaxed only from the step after one got home)."""
+    sep = problem.params.anti_collision_ned_m[: problem.dims]
+    return len(problem.uavs) > 1 and all(s > 2.0 * problem.params.d_wp_m for s in sep)
+
+
+def _least_distinct(
+    gamma: float, rows: list[list[_Leaf | None]], n_steps: int
+) -> tuple[float, list[_Leaf]]:
+    """Per UAV the leaves by home step (``rows``): the least ``gamma * max home step + sum of
+    bounds`` with every UAV home at a different step, and its leaves. Per cap (the largest
+    home step allowed) the home steps are an assignment problem, solved exactly."""
+    cost = np.asarray([[math.inf if lf is None else lf.bound for lf in row] for row in rows])
+    finite = np.isfinite(cost)
+    if not finite.any(axis=1).all():
+        return math.inf, []
+    # an impossible home step costs more than any assignment of possible ones
+    no_leaf = (float(np.abs(cost[finite]).max()) + 1.0) * (len(rows) + 1)
+    cost[~finite] = no_leaf
     best = math.inf
     arg: list[_Leaf] = []
+    for cap in range(len(rows), n_steps + 1):
+        if not finite[:, cap].any():
+            continue  # no UAV can be home at the cap: a smaller cap gives the same
+        sub = cost[:, 1 : cap + 1]
+        r, c = linear_sum_assignment(sub)
+        total = float(sub[r, c].sum())
+        if not finite[r, c + 1].all() or gamma * cap + total >= best:
+            continue
+        best = gamma * cap + total
+        picked = [rows[int(p)][int(f) + 1] for p, f in zip(r, c, strict=True)]
+        arg = [lf for lf in picked if lf is not None]
+    return best, arg
+
+
+def _lower_bound(problem: PlanningProblem, tables: _Tables) -> tuple[float, list[_Leaf]]:
+    """The least ``gamma * cap + sum of least leaf bounds`` and the leaves that give it (with
+    every UAV home at a different step where :func:`distinct_finishes`)."""
+    gamma = problem.params.gamma_finish
     n_steps = problem.params.horizon_steps
+    best = math.inf
+    arg: list[_Leaf] = []
+    if distinct_finishes(problem):
+        empty: list[_Leaf | None] = [None] * (n_steps + 1)
+        by_finish = {key: tables.least_by_finish(key, n_steps) for key in tables.leaves}
+        for keys in _assignments(problem):
+            total, got = _least_distinct(gamma, [by_finish.get(k, empty) for k in keys], n_steps)
+            if total < best:
+                best, arg = total, got
+        return best, arg
     least = {key: tables.least_by_cap(key, n_steps) for key in tables.leaves}
     for keys in _assignments(problem):
         for cap in range(1, n_steps + 1):
@@ -250,36 +324,43 @@ def _valid(problem: PlanningProblem, sched: Schedule) -> bool:
     return not validate_plan(schedule_to_plan(problem, sched, method="decomposition"), problem)
 
 
+PLAN_OPTIONS = 8  # per UAV and node set, how many of its paths (cheapest first) are combined
+
+
 def _best_plan(problem: PlanningProblem, tables: _Tables) -> tuple[float, Schedule | None]:
-    """The best valid combination of per-UAV paths (the validator checks anti-collision)."""
+    """The best valid combination of per-UAV paths (the validator checks anti-collision):
+    every combination of each UAV's cheapest paths, cheapest first, until the next one cannot
+    beat the best valid one met."""
     gamma = problem.params.gamma_finish
+    distinct = distinct_finishes(problem)
+    combos: list[tuple[float, tuple[TimedUav, ...]]] = []
+    for keys in _assignments(problem):
+        options = [
+            sorted(tables.paths.get(k, {}).values(), key=lambda t: gamma * t.finish_step + t.acceleration)[
+                :PLAN_OPTIONS
+            ]
+            for k in keys
+        ]
+        for chosen in itertools.product(*options):
+            if distinct and len({t.finish_step for t in chosen}) < len(chosen):
+                continue  # both home at one step: inside each other's anti-collision box
+            total = gamma * max(t.finish_step for t in chosen) + sum(t.acceleration for t in chosen)
+            combos.append((total, chosen))
+    combos.sort(key=lambda c: c[0])
     best_obj = math.inf
     best_sched: Schedule | None = None
-    for keys in _assignments(problem):
-        for cap in range(1, problem.params.horizon_steps + 1):
-            picks = [
-                min(
-                    (t for f, t in tables.paths.get(k, {}).items() if f <= cap),
-                    key=lambda t: t.acceleration,
-                    default=None,
-                )
-                for k in keys
-            ]
-            chosen = [t for t in picks if t is not None]
-            if len(chosen) < len(picks):
-                continue
-            total = gamma * max(t.finish_step for t in chosen) + sum(t.acceleration for t in chosen)
-            if total >= best_obj - 1e-9:
-                continue
-            uavs = tuple(t.schedule for t in chosen)
-            got: Schedule | None = Schedule(uavs=uavs, transfers=deliveries_after(problem, uavs))
-            if got is not None and not _valid(problem, got):
-                got = time_jointly(problem, got)  # the paths collide: separated in one LP
-            if got is None or not _valid(problem, got):
-                continue
-            obj = float(sum(objective_terms(problem, got).values()))
-            if obj < best_obj:
-                best_obj, best_sched = obj, got
+    for total, chosen in combos:
+        if total >= best_obj - 1e-9:
+            break
+        uavs = tuple(t.schedule for t in chosen)
+        got: Schedule | None = Schedule(uavs=uavs, transfers=deliveries_after(problem, uavs))
+        if got is not None and not _valid(problem, got):
+            got = time_jointly(problem, got)  # the paths collide: separated in one LP
+        if got is None or not _valid(problem, got):
+            continue
+        obj = float(sum(objective_terms(problem, got).values()))
+        if obj < best_obj:
+            best_obj, best_sched = obj, got
     return best_obj, best_sched
 
 
@@ -291,17 +372,20 @@ def decomposition_bound(
     refine_until: float | None = None,
     leaf_time_s: float = 10.0,
     leg_time_s: float = 5.0,
+    turn_time_s: float = 5.0,
 ) -> DecompositionBound:
     """The lower bound and best plan of the enumeration above (static nodes only).
 
     ``deadline`` (a ``time.perf_counter()`` value) stops the enumeration early: the result is
     then no bound, so :class:`TimeoutError` is raised. With ``refine_until`` the bound is then
     raised, best first, until that time: a leaf of the least combination gets its leg cuts
-    (each leg's MILP at most ``leg_time_s``, its dual bound), or, once it has them, is solved
-    as a MILP (sectors integer, at most ``leaf_time_s``) and its bound replaced by HiGHS'
-    dual bound; its path joins the candidates. It stops early when every leaf of the least
-    combination has been solved so; if all of them were proven optimal the bound is the
-    optimum of the problem without anti-collision.
+    (each leg's MILP at most ``leg_time_s``, its dual bound), or, once it has them, its
+    sectors integer at the stops (at most ``turn_time_s``), or, once it has those, is solved
+    as a MILP (sectors integer, at most ``leaf_time_s``), its bound raised to HiGHS' dual
+    bound each time; the exact solve's path joins the candidates. It stops early when every
+    leaf of the least combination has been solved exactly; if all of them were proven
+    optimal the bound is the optimum of the problem with anti-collision only at the base (home
+    steps distinct, :func:`distinct_finishes`).
     """
     t0 = time.perf_counter()
     if any(nd.vel_ned_m_s != (0.0, 0.0, 0.0) for nd in problem.nodes):
@@ -351,8 +435,8 @@ def decomposition_bound(
         # leg cuts first (cheap); then MILPs taking the UAVs in turn (each UAV's exact path
         # also improves the plan), least bound first
         leaf = min(todo, key=lambda lf: (lf.stage, exact_solves[lf.model.uav_id], lf.bound))
-        exact_solves[leaf.model.uav_id] += leaf.stage == LEG_CUTS
-        _refine(problem, legs, tables, leaf, refine_until, leaf_time_s)
+        exact_solves[leaf.model.uav_id] += leaf.stage == TURNS
+        _refine(problem, legs, tables, leaf, refine_until, leaf_time_s, turn_time_s)
         lower, arg = _lower_bound(problem, tables)
     best_obj, best_sched = _best_plan(problem, tables)
     return DecompositionBound(

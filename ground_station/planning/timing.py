@@ -250,25 +250,10 @@ class UavTimingModel:
         best path found, and whether it is proven optimal; None when HiGHS proves there is none.
         ``leg_costs`` adds the leg cuts of :meth:`bound_with_legs` (a stronger root bound).
         """
-        if self.evaluate_bound(steps, finish) is None:
+        h = self._leaf_milp(steps, finish, time_limit_s, leg_costs, None)
+        if h is None:
             return None
-        lb, ub = self._fixed_bounds(steps, finish)
-        ub[self._sector_cols] = 1.0
-        lp = self.model.lp.highs_lp()
-        lp.col_lower_ = lb
-        lp.col_upper_ = ub
-        h = highspy.Highs()
-        h.silent()
-        h.setOptionValue("threads", 1)
-        h.setOptionValue("time_limit", max(0.01, time_limit_s))
-        h.setOptionValue("mip_rel_gap", 1e-6)
-        h.passModel(lp)
-        if leg_costs is not None:
-            _add_rows(h, self._leg_rows(steps, finish, leg_costs))
-        h.run()
         status = h.getModelStatus()
-        if status == highspy.HighsModelStatus.kInfeasible:
-            return None
         info = h.getInfo()
         gamma_f = self.problem.params.gamma_finish * finish
         bound = float(info.mip_dual_bound) - gamma_f
@@ -279,6 +264,62 @@ class UavTimingModel:
             acc = float(info.objective_function_value) - gamma_f
             best = TimedUav(acceleration=acc, finish_step=finish, schedule=u, steps=steps)
         return bound, best, status == highspy.HighsModelStatus.kOptimal
+
+    def turn_bound(
+        self, steps: tuple[int, ...], finish: int, time_limit_s: float, leg_costs: list[float]
+    ) -> float | None:
+        """A lower bound on the acceleration of every path with these visit and home steps:
+        the single-UAV MILP with the leg cuts and the speed sectors integer only at the stops
+        (the velocities arriving at and leaving each visit step, and arriving home), relaxed
+        elsewhere. At a stop the UAV so flies at least v_min on both sides of its turn, which
+        the relaxed LP avoids by turning slowly; within the legs the leg cuts bound the turning.
+        A few dozen binaries instead of one set per step: a bound close to the exact leaf's
+        (0.1-1.8 % below it on four leaves of the thesis mission, in 0.2-0.8 s against the
+        exact MILP's 15-20 s). HiGHS' dual bound, so valid when stopped at ``time_limit_s``;
+        None: no such path."""
+        stops = {i for s in (*steps, finish) for i in (s - 1, s)}
+        h = self._leaf_milp(steps, finish, time_limit_s, leg_costs, stops)
+        if h is None:
+            return None
+        return float(h.getInfo().mip_dual_bound) - self.problem.params.gamma_finish * finish
+
+    def _leaf_milp(
+        self,
+        steps: tuple[int, ...],
+        finish: int,
+        time_limit_s: float,
+        leg_costs: list[float] | None,
+        integer_steps: set[int] | None,
+    ) -> highspy.Highs | None:
+        """The single-UAV MILP of one leaf (visit and home steps fixed), solved: sectors
+        integer at ``integer_steps`` (None: at every step), leg cuts when given. None when
+        the leaf has no path."""
+        if self.evaluate_bound(steps, finish) is None:
+            return None
+        lb, ub = self._fixed_bounds(steps, finish)
+        ub[self._sector_cols] = 1.0
+        lp = self.model.lp.highs_lp()
+        lp.col_lower_ = lb
+        lp.col_upper_ = ub
+        if integer_steps is not None:
+            integrality = list(lp.integrality_)
+            for (_p, i), by_sector in self.model.ix.bvel.items():
+                if i not in integer_steps:
+                    for c in by_sector.values():
+                        integrality[c] = highspy.HighsVarType.kContinuous
+            lp.integrality_ = integrality
+        h = highspy.Highs()
+        h.silent()
+        h.setOptionValue("threads", 1)
+        h.setOptionValue("time_limit", max(0.01, time_limit_s))
+        h.setOptionValue("mip_rel_gap", 1e-6)
+        h.passModel(lp)
+        if leg_costs is not None:
+            _add_rows(h, self._leg_rows(steps, finish, leg_costs))
+        h.run()
+        if h.getModelStatus() == highspy.HighsModelStatus.kInfeasible:
+            return None
+        return h
 
     def _velocities(self, col: np.ndarray) -> np.ndarray:
         ix = self.model.ix

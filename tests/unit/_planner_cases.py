@@ -36,6 +36,17 @@ def tiny_two_uav_case(**params: Any) -> PlanningProblem:
     )
 
 
+def tiny_staggered_case(**params: Any) -> PlanningProblem:
+    """As :func:`tiny_two_uav_case` but with both nodes 350 m out (north and east): each UAV
+    alone would get home at the horizon's end (no deceleration to holding station after it),
+    which only one of them can, as two UAVs reaching the base at one step collide there."""
+    return make_problem(
+        nodes={"n1": (350.0, 0.0, -100.0), "n2": (0.0, 350.0, -100.0)},
+        uavs={"u1": (-10.0, -20.0, -100.0), "u2": (-10.0, 20.0, -100.0)},
+        **{**_TINY, "horizon_steps": 5, **params},
+    )
+
+
 def buffer_of_two_case() -> PlanningProblem:
     """One UAV, three nodes 600 m out and a buffer of two messages, data flow on, 60 steps: it
     must pass the base to deliver before it can collect the third."""

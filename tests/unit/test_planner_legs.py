@@ -1,6 +1,7 @@
 """Leg bounds (least turning within a leg) and the leg cuts of the decomposition bound: every
 leaf's bound with the cuts stays below the brute-force optimum of that leaf, and the cuts do
-raise some leaf's bound (a leg with more time than it needs must turn)."""
+raise some leaf's bound (a leg with more time than it needs must turn); so does the bound
+with the speed sectors integer at the stops (the UAV turns at v_min or more there)."""
 
 from __future__ import annotations
 
@@ -45,6 +46,26 @@ def test_leg_cuts_stay_below_brute_force_for_every_leaf_and_raise_some() -> None
                 or any(np.isinf(costs))
                 or (model.bound_with_legs((visit,), home, costs) is None)
             )
+
+
+def test_turn_bound_stays_below_brute_force_for_every_leaf_and_raises_some() -> None:
+    # sectors integer at the stops: at least the leg-cut bound, at most the leaf's optimum,
+    # and above the leg cuts where the UAV turns at a node it reaches with time to spare
+    problem = tiny_case(200.0)
+    gamma = problem.params.gamma_finish
+    exact = {leaf: obj - gamma * leaf[1] for leaf, obj in brute_force_by_leaf(problem).items()}
+    legs = LegBounds(problem)
+    n_steps = problem.params.horizon_steps
+    raised = 0
+    for (visit, home), acc in exact.items():
+        model = UavTimingModel(problem, "u1", ("n1",), (visit,), home, slack_steps=0, later_steps=n_steps)
+        costs = leg_costs(problem, legs, model, (visit,), home)
+        with_legs = model.bound_with_legs((visit,), home, costs)
+        turned = model.turn_bound((visit,), home, 10.0, costs)
+        assert with_legs is not None and turned is not None
+        assert with_legs - 1e-6 <= turned <= acc + 1e-6, f"visit {visit}, home {home}: {turned} vs {acc}"
+        raised += turned > with_legs + 1.0
+    assert raised > 0, "no leaf's bound was raised by the integer sectors at the stops"
 
 
 def test_leg_bound_is_zero_when_straight_and_infinite_when_out_of_reach() -> None:

@@ -1,5 +1,6 @@
 """The thesis MILP on HiGHS: tiny cases against brute force, parts switchable, warm start, gap;
-the decomposition lower bound against brute force and the proven MILP."""
+the decomposition lower bound against brute force and the proven MILP (with the UAVs' home
+steps distinct where they would collide at the base)."""
 
 from __future__ import annotations
 
@@ -15,12 +16,13 @@ from ground_station.planning import (
     MilpParts,
     MilpPlanner,
     make_problem,
+    optimality,
     validate_plan,
 )
 from ground_station.planning.feasibility import objective_lower_bound
 from ground_station.planning.optimality import BoundNotApplicable, decomposition_bound
 from ground_station.planning.schedule import BASE, objective_terms, schedule_to_plan
-from tests.unit._planner_cases import brute_force_by_leaf, tiny_case, tiny_two_uav_case
+from tests.unit._planner_cases import brute_force_by_leaf, tiny_case, tiny_staggered_case, tiny_two_uav_case
 
 
 def test_milp_optimum_equals_brute_force_on_a_tiny_case() -> None:
@@ -134,6 +136,28 @@ def test_decomposition_bound_holds_for_two_uavs_against_the_proven_milp() -> Non
     # anti-collision, which these paths keep anyway
     assert got.objective is not None and got.objective >= res.objective - 1e-6
     assert got.lower_bound == pytest.approx(res.objective, rel=1e-6, abs=1e-6)
+
+
+def test_decomposition_bound_with_distinct_home_steps_equals_the_proven_milp(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # both UAVs would be cheapest home at the horizon's end; only one can be (they would
+    # meet in the base's box): with the home steps distinct the refined bound is the optimum
+    problem = tiny_staggered_case()
+    res = MilpModel(problem).solve(time_limit_s=25.0, mip_rel_gap=0.0)
+    assert res.objective is not None and res.gap is not None and res.gap <= 1e-6
+    assert res.schedule is not None
+    assert len({u.finish_step for u in res.schedule.uavs}) == 2
+    assert optimality.distinct_finishes(problem)
+    got = decomposition_bound(problem, refine_until=time.perf_counter() + 20.0)
+    assert got.lower_bound == pytest.approx(res.objective, rel=1e-6, abs=1e-6)
+    assert got.objective == pytest.approx(res.objective, rel=1e-6, abs=1e-6)
+    assert got.schedule is not None
+    assert validate_plan(schedule_to_plan(problem, got.schedule, method="decomposition"), problem) == []
+    # without the distinct home steps the same refinement stays well below the optimum
+    monkeypatch.setattr(optimality, "distinct_finishes", lambda _problem: False)
+    loose = decomposition_bound(problem, refine_until=time.perf_counter() + 20.0)
+    assert loose.lower_bound < res.objective - 10.0
 
 
 def test_moving_nodes_are_refused_by_the_decomposition_bound() -> None:
