@@ -11,6 +11,9 @@ The first line is the header: ``{"kind": "header", "uav", "formulation", "dt_s",
 (``null`` where there is none; ``lo``/``hi`` are the formulation's hard bounds for inputs and
 its soft bounds for states). Each later line is a step: ``{"t_s", "states": [...], "inputs":
 [...], "feedback_ms", "prepare_ms"}`` with the values in the header's channel order.
+
+A companion that starts again (after a crash, resuming its plan) appends to the same file,
+with a header of its own: the log reads back as one, as long as the NMPC is the same.
 """
 
 from __future__ import annotations
@@ -64,7 +67,9 @@ class FlightLogWriter:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
         self._n_inputs, self._n_states = len(inputs), len(states)
-        self._file: IO[str] = path.open("w", encoding="utf-8")
+        self._file: IO[str] = path.open("a", encoding="utf-8")
+        if self._file.tell() > 0:
+            self._file.write("\n")  # ends a line a kill cut short (the reader skips blank lines)
         self._write({"kind": "header", "uav": uav_id, "formulation": formulation, "dt_s": dt_s,
                      "inputs": [_channel_json(c) for c in inputs],
                      "states": [_channel_json(c) for c in states]})
@@ -99,16 +104,22 @@ def read_flight_log(path: Path) -> FlightLog:
     header = _json_line(path, lines[0], 1)
     if header.get("kind") != "header":
         raise InputError(str(path), "line 1.kind", "the first line must be the header")
-    inputs = _channels(path, header, "inputs")
-    states = _channels(path, header, "states")
+    inputs = _channels(path, header, "inputs", 1)
+    states = _channels(path, header, "states", 1)
     rows = []
     for k, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue  # where a restart's header began a fresh line
         try:
             row = json.loads(line)
         except json.JSONDecodeError as exc:
-            if k == len(lines) and not line.endswith("}"):
-                break  # cut short by a kill
+            if _cut_short(lines, k):
+                continue  # the companion was killed while writing it
             raise InputError(str(path), f"line {k}", f"not JSON: {exc.msg}") from exc
+        if isinstance(row, dict) and row.get("kind") == "header":  # the companion started again
+            if (_channels(path, row, "inputs", k), _channels(path, row, "states", k)) != (inputs, states):
+                raise InputError(str(path), f"line {k}", "a restart's header with other channels")
+            continue
         rows.append(_row(path, row, k, len(states), len(inputs)))
     return FlightLog(
         uav_id=str(header.get("uav", "")), formulation=str(header.get("formulation", "")),
@@ -119,6 +130,21 @@ def read_flight_log(path: Path) -> FlightLog:
         feedback_ms=np.array([r[3] for r in rows], dtype=float),
         prepare_ms=np.array([r[4] for r in rows], dtype=float),
     )
+
+
+def _cut_short(lines: Sequence[str], k: int) -> bool:
+    """Whether line ``k`` (1-based), not JSON, is one a kill cut short: the last line with text,
+    or the last before a restart's header."""
+    rest = [line for line in lines[k:] if line.strip()]
+    return not rest or _is_header(rest[0])
+
+
+def _is_header(line: str) -> bool:
+    try:
+        obj = json.loads(line)
+    except json.JSONDecodeError:
+        return False
+    return isinstance(obj, dict) and obj.get("kind") == "header"
 
 
 def _channel_json(c: Channel) -> dict[str, Any]:
@@ -148,13 +174,13 @@ def _number(path: Path, obj: dict[str, Any], key: str, where: str, *, optional: 
     return float(value)
 
 
-def _channels(path: Path, header: dict[str, Any], key: str) -> tuple[Channel, ...]:
+def _channels(path: Path, header: dict[str, Any], key: str, k: int) -> tuple[Channel, ...]:
     raw = header.get(key)
     if not isinstance(raw, list):
-        raise InputError(str(path), f"line 1.{key}", "expected a list of channels")
+        raise InputError(str(path), f"line {k}.{key}", "expected a list of channels")
     out = []
     for i, c in enumerate(raw):
-        where = f"line 1.{key}[{i}]"
+        where = f"line {k}.{key}[{i}]"
         if not isinstance(c, dict) or not isinstance(c.get("name"), str):
             raise InputError(str(path), where, "expected a channel with a name")
         bounds = [None if c.get(b) is None else _number(path, c, b, where) for b in ("lo", "hi", "trim")]

@@ -46,6 +46,25 @@ def test_a_last_line_cut_short_is_left_out(tmp_path: Path) -> None:
     assert read_flight_log(path).t_s.tolist() == [0.0, 0.25]
 
 
+def test_a_restarted_companion_appends_and_its_line_cut_short_is_left_out(tmp_path: Path) -> None:
+    """A companion killed mid-line and started again: both lives' steps read back, in order, and
+    the cut line is dropped; a restart with another NMPC (other channels) is refused."""
+    path = tmp_path / "uav2.jsonl"
+    two_steps(path)
+    with path.open("a") as f:
+        f.write('{"t_s": 0.5, "states": [19.')
+    log = FlightLogWriter(path, uav_id="uav2", formulation="thesis", dt_s=0.25, inputs=INPUTS, states=STATES)
+    log.record(7.0, (18.0, 99.0), (0.0, 0.3), feedback_s=0.0004, prepare_s=0.001)
+    log.close()
+    assert read_flight_log(path).t_s.tolist() == [0.0, 0.25, 7.0]
+    other = FlightLogWriter(path, uav_id="uav2", formulation="thesis", dt_s=0.25, inputs=INPUTS[:1],
+                            states=STATES)
+    other.close()
+    with pytest.raises(InputError) as err:
+        read_flight_log(path)
+    assert err.value.field == f"line {len(path.read_text().splitlines())}"
+
+
 @pytest.mark.parametrize(
     ("edit", "field"),
     [
