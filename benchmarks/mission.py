@@ -6,6 +6,11 @@ folder's ``summary.json``: simulated mission time, wall time, the fraction of th
 delivered to the base, replans, whether every UAV finished its mission, and its safety figures:
 the least distance between two airborne UAVs, the time any pair spent inside each other's
 anti-collision box, and the lowest battery left above the reserve (fraction of capacity).
+From the companions' flight logs: the NMPC's feedback time (median over every step of every
+UAV), the 99th percentile of a whole step (feedback + preparation) and its ratio to the step
+length (the real-time margin: the thesis' MPC took 1-5 s per step), and two figures of how
+hard the NMPC flew: the least airspeed it fed back on and the seconds spent within 2 deg of
+its roll limit.
 
 Every case flies on the lock-step clock (``ampe fly``'s default; ``clock_pace_01`` is how far
 the clock kept the 10x pace); the static mission flies once more on the wall clock
@@ -29,6 +34,10 @@ import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
+
+from protocol.flight_log import Channel, FlightLog, read_flight_log
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 RESULTS = REPO_ROOT / "benchmarks" / "results" / "mission.json"
@@ -65,8 +74,39 @@ def fly(scenario: Path, out_dir: Path, clock: str) -> dict[str, Any]:
         "replans_adopted": summary["replans_adopted"],
         "end_reason": summary["end_reason"],
         **_safety_columns(summary["safety"]),
+        **_nmpc_columns(summary),
     })
     return row
+
+
+def _nmpc_columns(summary: dict[str, Any]) -> dict[str, Any]:
+    logs = [read_flight_log(Path(entry["path"])) for entry in summary.get("flight_logs", {}).values()
+            if "path" in entry]
+    logs = [log for log in logs if log.t_s.size]
+    if not logs:
+        return {}
+    feedback = np.concatenate([log.feedback_ms for log in logs])
+    step = np.concatenate([log.feedback_ms + np.nan_to_num(log.prepare_ms) for log in logs])
+    step_p99_ms = float(np.percentile(step, 99))
+    least_airspeed_m_s = min(float(np.nanmin(_state(log, "airspeed_m_s")[1])) for log in logs)
+    at_limit_s = 0.0
+    for log in logs:
+        roll, values = _state(log, "roll_rad")
+        if roll.hi is not None:
+            at_limit_s += float(np.count_nonzero(np.abs(values) >= roll.hi - np.deg2rad(2.0))) * log.dt_s
+    return {
+        "nmpc_feedback_median_ms": round(float(np.median(feedback)), 2),
+        "nmpc_step_p99_ms": round(step_p99_ms, 2),
+        "nmpc_step_p99_vs_dt": round(step_p99_ms / (1e3 * max(log.dt_s for log in logs)), 4),
+        "nmpc_min_airspeed_m_s": round(least_airspeed_m_s, 1),
+        "nmpc_at_roll_limit_s": round(at_limit_s, 1),
+    }
+
+
+def _state(log: FlightLog, name: str) -> tuple[Channel, np.ndarray]:
+    """A logged state's channel and its values over the steps."""
+    k = [c.name for c in log.states].index(name)
+    return log.states[k], log.state_values[:, k]
 
 
 def _safety_columns(safety: dict[str, Any]) -> dict[str, Any]:
@@ -84,7 +124,8 @@ def print_table(rows: list[dict[str, Any]]) -> None:
     keys = ("case", "clock", "wall_s", "wall_vs_baseline", "sim_s", "real_time_ratio", "clock_pace_01",
             "data_delivered_fraction",
             "mission_complete", "replans_adopted", "least_separation_m", "inside_box_s",
-            "battery_above_reserve_01", "end_reason")
+            "battery_above_reserve_01", "nmpc_feedback_median_ms", "nmpc_step_p99_ms", "nmpc_step_p99_vs_dt",
+            "nmpc_min_airspeed_m_s", "nmpc_at_roll_limit_s", "end_reason")
     print(" | ".join(keys))
     for row in rows:
         print(" | ".join(str(row.get(key, row.get("error", "-"))) for key in keys))
