@@ -24,10 +24,11 @@ gap.
 The relaxed LP is weak where a leg has more time than it needs: it flies slowly, straight,
 where a real UAV (never below v_min) must turn to waste the distance, and at the stops, where
 it turns slowly. The leaves that set the bound are therefore refined, best first: first with
-leg cuts (per leg the least turning within it, :mod:`~ground_station.planning.legs`, a small
-exact MILP per (from, to, steps) shared by every leaf), then with the speed sectors integer
-at the stops (:meth:`~ground_station.planning.timing.UavTimingModel.turn_bound`, a small
-MILP), then as a single-UAV MILP with sectors integer at every step and the same cuts.
+the speed sectors integer at the stops
+(:meth:`~ground_station.planning.timing.UavTimingModel.turn_bound`, a small MILP), then with
+leg cuts added (per leg the least turning within it, :mod:`~ground_station.planning.legs`, a
+small exact MILP per (from, to, steps) shared by every leaf), then as a single-UAV MILP with
+sectors integer at every step and the same cuts.
 """
 
 from __future__ import annotations
@@ -119,7 +120,7 @@ def leaf_count(problem: PlanningProblem, cap: int) -> int:
     return total
 
 
-RELAXED, LEG_CUTS, TURNS, EXACT = 0, 1, 2, 3  # how far a leaf's bound has been refined
+RELAXED, TURNS, LEG_CUTS, EXACT = 0, 1, 2, 3  # how far a leaf's bound has been refined
 
 
 @dataclass
@@ -130,9 +131,10 @@ class _Leaf:
     steps: tuple[int, ...]
     finish: int
     bound: float
-    stage: int = RELAXED  # LEG_CUTS: the LP with the leg cuts; TURNS: sectors integer at the
-    # stops; EXACT: solved as a MILP
+    stage: int = RELAXED  # TURNS: sectors integer at the stops; LEG_CUTS: and the leg cuts;
+    # EXACT: solved as a MILP (with the leg cuts)
     proven: bool = False  # and its optimum proven (its bound is exact)
+    exact_time_s: float = 0.0  # the time limit of its last exact solve
     leg_costs: list[float] | None = None
 
 
@@ -176,28 +178,30 @@ def _refine(
     leaf_time_s: float,
     turn_time_s: float,
 ) -> None:
-    """Raise one leaf's bound one stage: the leg cuts first, then the sectors integer at the
-    stops, then the exact MILP (all with the leg cuts)."""
+    """Raise one leaf's bound one stage: the sectors integer at the stops first (a second at
+    most; it raises a leaf the most), then with the leg cuts too (their leg MILPs take up to
+    seconds each, shared by the leaves), then the exact MILP with the leg cuts."""
+    limit = min(turn_time_s, until - time.perf_counter())
     if leaf.stage == RELAXED:
+        leaf.stage = TURNS
+        turned = leaf.model.turn_bound(leaf.steps, leaf.finish, limit, None)
+        leaf.bound = math.inf if turned is None else max(leaf.bound, turned)
+        return
+    if leaf.stage == TURNS:
         leaf.stage = LEG_CUTS
         leaf.leg_costs = leg_costs(problem, legs, leaf.model, leaf.steps, leaf.finish, until)
-        got = (
-            None
-            if any(math.isinf(c) for c in leaf.leg_costs)
-            else leaf.model.bound_with_legs(leaf.steps, leaf.finish, leaf.leg_costs)
-        )
-        leaf.bound = math.inf if got is None else max(leaf.bound, got)
-        return
-    assert leaf.leg_costs is not None
-    if leaf.stage == LEG_CUTS:
-        leaf.stage = TURNS
-        limit = min(turn_time_s, until - time.perf_counter())
+        if any(math.isinf(c) for c in leaf.leg_costs):
+            leaf.bound = math.inf  # a leg cannot be flown in its steps
+            return
         turned = leaf.model.turn_bound(leaf.steps, leaf.finish, limit, leaf.leg_costs)
         leaf.bound = math.inf if turned is None else max(leaf.bound, turned)
         return
-    leaf.stage = EXACT  # solved once: proven, or its bound raised as far as its time allowed
+    # solved: proven, or its bound raised as far as its time allowed (then again, with twice
+    # the time, when it is still in the least combination)
+    leaf.exact_time_s = leaf_time_s if leaf.stage < EXACT else 2.0 * leaf.exact_time_s
+    leaf.stage = EXACT
     exact = leaf.model.solve_exact(
-        leaf.steps, leaf.finish, min(leaf_time_s, until - time.perf_counter()), leaf.leg_costs
+        leaf.steps, leaf.finish, min(leaf.exact_time_s, until - time.perf_counter()), leaf.leg_costs
     )
     if exact is None:
         leaf.bound = math.inf
@@ -378,13 +382,14 @@ def decomposition_bound(
 
     ``deadline`` (a ``time.perf_counter()`` value) stops the enumeration early: the result is
     then no bound, so :class:`TimeoutError` is raised. With ``refine_until`` the bound is then
-    raised, best first, until that time: a leaf of the least combination gets its leg cuts
-    (each leg's MILP at most ``leg_time_s``, its dual bound), or, once it has them, its
-    sectors integer at the stops (at most ``turn_time_s``), or, once it has those, is solved
+    raised, best first, until that time: a leaf of the least combination gets its sectors
+    integer at the stops (at most ``turn_time_s``), or, once it has them, the leg cuts too
+    (each leg's MILP at most ``leg_time_s``, its dual bound), or, once it has those, is solved
     as a MILP (sectors integer, at most ``leaf_time_s``), its bound raised to HiGHS' dual
-    bound each time; the exact solve's path joins the candidates. It stops early when every
-    leaf of the least combination has been solved exactly; if all of them were proven
-    optimal the bound is the optimum of the problem with anti-collision only at the base (home
+    bound each time (an exact solve stopped at its limit is solved again with twice the time
+    when its leaf is still in the least combination); the exact solve's path joins the
+    candidates. It stops early when every leaf of the least combination is proven optimal:
+    the bound is then the optimum of the problem with anti-collision only at the base (home
     steps distinct, :func:`distinct_finishes`).
     """
     t0 = time.perf_counter()
@@ -429,13 +434,13 @@ def decomposition_bound(
     legs = LegBounds(problem, time_limit_s=leg_time_s)
     exact_solves = dict.fromkeys((u.uav_id for u in problem.uavs), 0)
     while refine_until is not None and time.perf_counter() < refine_until:
-        todo = [lf for lf in arg if lf.stage < EXACT]
+        todo = [lf for lf in arg if lf.stage < EXACT or not lf.proven]
         if not todo:
             break  # the least combination is proven leaf by leaf
-        # leg cuts first (cheap); then MILPs taking the UAVs in turn (each UAV's exact path
+        # the cheaper stages first; then MILPs taking the UAVs in turn (each UAV's exact path
         # also improves the plan), least bound first
         leaf = min(todo, key=lambda lf: (lf.stage, exact_solves[lf.model.uav_id], lf.bound))
-        exact_solves[leaf.model.uav_id] += leaf.stage == TURNS
+        exact_solves[leaf.model.uav_id] += leaf.stage == LEG_CUTS
         _refine(problem, legs, tables, leaf, refine_until, leaf_time_s, turn_time_s)
         lower, arg = _lower_bound(problem, tables)
     best_obj, best_sched = _best_plan(problem, tables)

@@ -12,6 +12,7 @@ fleet's finish step is then chosen to minimise ``gamma * max finish + sum accele
 
 from __future__ import annotations
 
+import heapq
 import itertools
 import math
 import time
@@ -250,10 +251,25 @@ class UavTimingModel:
         best path found, and whether it is proven optimal; None when HiGHS proves there is none.
         ``leg_costs`` adds the leg cuts of :meth:`bound_with_legs` (a stronger root bound).
         """
-        h = self._leaf_milp(steps, finish, time_limit_s, leg_costs, None)
-        if h is None:
+        if self.evaluate_bound(steps, finish) is None:
             return None
+        lb, ub = self._fixed_bounds(steps, finish)
+        ub[self._sector_cols] = 1.0
+        lp = self.model.lp.highs_lp()
+        lp.col_lower_ = lb
+        lp.col_upper_ = ub
+        h = highspy.Highs()
+        h.silent()
+        h.setOptionValue("threads", 1)
+        h.setOptionValue("time_limit", max(0.01, time_limit_s))
+        h.setOptionValue("mip_rel_gap", 1e-6)
+        h.passModel(lp)
+        if leg_costs is not None:
+            _add_rows(h, self._leg_rows(steps, finish, leg_costs))
+        h.run()
         status = h.getModelStatus()
+        if status == highspy.HighsModelStatus.kInfeasible:
+            return None
         info = h.getInfo()
         gamma_f = self.problem.params.gamma_finish * finish
         bound = float(info.mip_dual_bound) - gamma_f
@@ -266,60 +282,68 @@ class UavTimingModel:
         return bound, best, status == highspy.HighsModelStatus.kOptimal
 
     def turn_bound(
-        self, steps: tuple[int, ...], finish: int, time_limit_s: float, leg_costs: list[float]
+        self, steps: tuple[int, ...], finish: int, time_limit_s: float, leg_costs: list[float] | None
     ) -> float | None:
         """A lower bound on the acceleration of every path with these visit and home steps:
-        the single-UAV MILP with the leg cuts and the speed sectors integer only at the stops
-        (the velocities arriving at and leaving each visit step, and arriving home), relaxed
-        elsewhere. At a stop the UAV so flies at least v_min on both sides of its turn, which
-        the relaxed LP avoids by turning slowly; within the legs the leg cuts bound the turning.
-        A few dozen binaries instead of one set per step: a bound close to the exact leaf's
-        (0.1-1.8 % below it on four leaves of the thesis mission, in 0.2-0.8 s against the
-        exact MILP's 15-20 s). HiGHS' dual bound, so valid when stopped at ``time_limit_s``;
-        None: no such path."""
-        stops = {i for s in (*steps, finish) for i in (s - 1, s)}
-        h = self._leaf_milp(steps, finish, time_limit_s, leg_costs, stops)
-        if h is None:
-            return None
-        return float(h.getInfo().mip_dual_bound) - self.problem.params.gamma_finish * finish
-
-    def _leaf_milp(
-        self,
-        steps: tuple[int, ...],
-        finish: int,
-        time_limit_s: float,
-        leg_costs: list[float] | None,
-        integer_steps: set[int] | None,
-    ) -> highspy.Highs | None:
-        """The single-UAV MILP of one leaf (visit and home steps fixed), solved: sectors
-        integer at ``integer_steps`` (None: at every step), leg cuts when given. None when
-        the leaf has no path."""
+        the single-UAV MILP (with the leg cuts when given) with the speed sectors integer only
+        at the stops (the velocities arriving at and leaving each visit step, and arriving
+        home), relaxed elsewhere. At a stop the UAV so flies at least v_min on both sides of
+        its turn, which the relaxed LP avoids by turning slowly; within the legs the leg cuts
+        bound the turning. Close to the exact leaf's optimum (0.1-1.8 % below it on four
+        leaves of the thesis mission) in a small fraction of its time: a best-first branching
+        on those few steps' sectors over the relaxed LP, each node re-solved from the last
+        basis in milliseconds (HiGHS' MILP on the same model spends about half a second in
+        its root alone). Stopped at ``time_limit_s`` it returns the least open node's LP
+        value, still a valid bound; None: no such path."""
         if self.evaluate_bound(steps, finish) is None:
             return None
         lb, ub = self._fixed_bounds(steps, finish)
         ub[self._sector_cols] = 1.0
-        lp = self.model.lp.highs_lp()
-        lp.col_lower_ = lb
-        lp.col_upper_ = ub
-        if integer_steps is not None:
-            integrality = list(lp.integrality_)
-            for (_p, i), by_sector in self.model.ix.bvel.items():
-                if i not in integer_steps:
-                    for c in by_sector.values():
-                        integrality[c] = highspy.HighsVarType.kContinuous
-            lp.integrality_ = integrality
-        h = highspy.Highs()
-        h.silent()
-        h.setOptionValue("threads", 1)
-        h.setOptionValue("time_limit", max(0.01, time_limit_s))
-        h.setOptionValue("mip_rel_gap", 1e-6)
-        h.passModel(lp)
+        n_steps = self.problem.params.horizon_steps
+        stops = sorted({i for s in steps for i in (s - 1, s)} | {finish - 1})
+        stops = [i for i in stops if 0 <= i < min(finish, n_steps)]
+        first_row = self.h.getNumRow()
         if leg_costs is not None:
-            _add_rows(h, self._leg_rows(steps, finish, leg_costs))
-        h.run()
-        if h.getModelStatus() == highspy.HighsModelStatus.kInfeasible:
-            return None
-        return h
+            _add_rows(self.h, self._leg_rows(steps, finish, leg_costs))
+        try:
+            got = self._branch_sectors(lb, ub, stops, time.perf_counter() + time_limit_s)
+        finally:
+            n_added = self.h.getNumRow() - first_row
+            if n_added:
+                self.h.deleteRows(n_added, np.arange(first_row, first_row + n_added, dtype=np.int32))
+        return None if math.isinf(got) else got - self.problem.params.gamma_finish * finish
+
+    def _branch_sectors(self, lb: np.ndarray, ub: np.ndarray, stops: list[int], deadline: float) -> float:
+        """Best-first branch and bound over the speed sector of each step in ``stops`` (one
+        child per sector, its binary fixed to 1 and the others to 0), the rest relaxed: the
+        least LP value with those sectors integer (inf: none), or at ``deadline`` the least
+        LP value of the open nodes."""
+        bvel = self.model.ix.bvel
+        count = itertools.count()
+        root = self._run(lb, ub)
+        if root is None:
+            return math.inf
+        heap = [(root[1], next(count), lb, ub, root[0])]
+        while heap:
+            value, _, lo, hi, col = heapq.heappop(heap)
+            frac = {  # per stop whose sector is not fixed yet: how far from integer
+                i: 1.0 - max(col[c] for c in bvel[(0, i)].values())
+                for i in stops
+                if not any(lo[c] >= 1.0 for c in bvel[(0, i)].values())
+            }
+            step = max(frac, key=lambda i: frac[i], default=None)
+            if step is None or frac[step] <= 1e-6:
+                return value  # the least open node has its stops' sectors integer
+            if time.perf_counter() >= deadline:
+                return value  # every open node is at least the least one
+            for k in bvel[(0, step)]:
+                lo_k, hi_k = lo.copy(), hi.copy()
+                for kk, c in bvel[(0, step)].items():
+                    lo_k[c] = hi_k[c] = 1.0 if kk == k else 0.0
+                got = self._run(lo_k, hi_k)
+                if got is not None:
+                    heapq.heappush(heap, (got[1], next(count), lo_k, hi_k, got[0]))
+        return math.inf
 
     def _velocities(self, col: np.ndarray) -> np.ndarray:
         ix = self.model.ix
