@@ -279,6 +279,15 @@ def _stored_bound(r: dict[str, Any]) -> float | None:
     return None if obj is None or gap is None else float(obj) * (1.0 - float(gap))
 
 
+KEPT_NOTE = "[stored row of an earlier run, not rerun]"
+
+
+def _kept_note(note: str | None) -> str:
+    """A kept row's note, said once that it was not rerun (however often it has been kept)."""
+    parts = [p for p in (note or "").split(KEPT_NOTE) if p.strip()]
+    return " ".join([*(p.strip() for p in parts), KEPT_NOTE])
+
+
 def bench_case(case: Case, quick: bool, kept_mono: dict[str, Any] | None = None) -> list[dict[str, Any]]:
     """Every planner on one case, in one run: the rows (also printed). ``kept_mono``: the
     stored monolithic MILP row, reused instead of a new run."""
@@ -311,7 +320,7 @@ def bench_case(case: Case, quick: bool, kept_mono: dict[str, Any] | None = None)
             reference_proven_optimal=reference is not None
             and lower_bound is not None
             and reference <= lower_bound * (1 + 1e-4) + 1e-9,
-            note=" ".join(filter(None, [kept_mono.get("note"), "[stored row of an earlier run, not rerun]"])),
+            note=_kept_note(kept_mono.get("note")),
         )
         rows.append(kept_mono)
     fast_ms = fast_times_ms(case, 11 if quick else 31) if runs["fast"].plan is not None else []
