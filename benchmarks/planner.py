@@ -17,7 +17,7 @@ machine is shared).
     python benchmarks/planner.py --quick          # < 3 min
     python benchmarks/planner.py                  # full: 10 min MILP baselines
     python benchmarks/planner.py --cases thesis_dataflow_2d --mono-s 600 --comb-s 120
-    python benchmarks/planner.py --cases thesis_2d --keep-mono --bound-s 270   # < 5 min
+    python benchmarks/planner.py --cases thesis_2d --keep-mono   # < 10 min: proves the optimum
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ def cases(quick: bool, mono_s: float | None, comb_s: float | None) -> list[Case]
     c_df = comb_s if comb_s is not None else (4.0 if quick else 120.0)
     out = [
         Case(
-            name="thesis_2d", problem=thesis, comb_s=c_small, mono_s=m_small, bound_s=60.0 if quick else 300.0
+            name="thesis_2d", problem=thesis, comb_s=c_small, mono_s=m_small, bound_s=60.0 if quick else 600.0
         ),
         Case(name="thesis_3d", problem=with_params(thesis, three_d=True), comb_s=c_small, mono_s=m_small),
         Case(name="thesis_dataflow_2d", problem=dataflow, comb_s=c_df, mono_s=m_small),
