@@ -19,7 +19,8 @@ Health: a step fails when the solver raises or its watchdog replaced the answer.
 ``max_failures`` failures in a row the reactor posts ``Release`` (the autopilot flies its
 mission in AUTO) and keeps solving in the background; after ``recover_steps`` good steps in
 a row it posts setpoints again. Without a plan, before the plan's start window, after its
-finish or without recent telemetry it posts ``Release`` too.
+finish, without recent telemetry or once the vehicle is disarmed (recovered) it posts
+``Release`` too.
 """
 
 from __future__ import annotations
@@ -218,6 +219,8 @@ class MpcReactor(Reactor):
             return "plan finished"
         if self._state is None or t_s - self._state.t_s > self.settings.state_timeout_s:
             return "no telemetry"
+        if not self._state.armed:
+            return "vehicle disarmed"  # recovered: nothing to fly, and an NMPC on the ground only diverges
         return None
 
     def _feedback(self, t_s: float) -> AttitudeSetpoint | None:

@@ -7,7 +7,7 @@ MAVLink integer units become SI here and nowhere else in the daemon:
   global fix arrives;
 * ``ATTITUDE`` (rad, rad/s), ``VFR_HUD`` airspeed;
 * ``BATTERY_STATUS`` id 0 (propulsion) and 1 (transceiver): ``energy_consumed`` in hJ;
-* ``HEARTBEAT`` of the autopilot (custom mode), ``MISSION_CURRENT`` (seq, total).
+* ``HEARTBEAT`` of the autopilot (custom mode, armed flag), ``MISSION_CURRENT`` (seq, total).
 
 ``time_boot_ms`` of ATTITUDE / GLOBAL_POSITION_INT is the autopilot's mission clock; the
 latest one is kept so the daemon can align its own clock with it at start.
@@ -24,6 +24,7 @@ from protocol.mission import MAV_MISSION_TYPE_MISSION
 _MAV_TYPE_GCS = 6
 _MAV_TYPE_ONBOARD_CONTROLLER = 18
 _HJ_TO_J = 100.0
+_MAV_MODE_FLAG_SAFETY_ARMED = 128
 
 
 class TelemetryFold:
@@ -39,6 +40,7 @@ class TelemetryFold:
         self.airspeed_m_s = 0.0
         self._used_j: dict[int, float] = {}
         self.mode: int | None = None
+        self.armed = True  # until a heartbeat says otherwise
         self.mission_seq = -1
         self.mission_total = 0
         self.t_s: float | None = None  # companion time of the latest position or attitude
@@ -79,6 +81,7 @@ class TelemetryFold:
             if msg.type in (_MAV_TYPE_GCS, _MAV_TYPE_ONBOARD_CONTROLLER):
                 return False
             self.mode = int(msg.custom_mode)
+            self.armed = bool(msg.base_mode & _MAV_MODE_FLAG_SAFETY_ARMED)
         elif kind == "MISSION_CURRENT":
             if getattr(msg, "mission_type", MAV_MISSION_TYPE_MISSION) == MAV_MISSION_TYPE_MISSION:
                 self.mission_seq = int(msg.seq)
@@ -111,4 +114,5 @@ class TelemetryFold:
             mode=self.mode,
             mission_seq=self.mission_seq,
             mission_total=self.mission_total,
+            armed=self.armed,
         )

@@ -46,7 +46,8 @@ class VehicleState:
 
     ``pos_ned_m`` / ``vel_ned_m_s`` are ground-referenced in the scenario's tangent plane;
     ``propulsion_used_j`` / ``transceiver_used_j`` are the batteries' consumed energy.
-    ``mode`` is the autopilot's custom mode (ArduPlane numbering), ``None`` before a heartbeat.
+    ``mode`` is the autopilot's custom mode (ArduPlane numbering), ``None`` before a heartbeat;
+    ``armed`` its heartbeat's armed flag (a disarmed vehicle has been recovered: it flies no more).
     """
 
     t_s: float
@@ -62,6 +63,7 @@ class VehicleState:
     mode: int | None
     mission_seq: int
     mission_total: int
+    armed: bool = True
 
     def to_token(self) -> Token:
         return observation(
@@ -80,6 +82,7 @@ class VehicleState:
             mode=self.mode,
             mission_seq=self.mission_seq,
             mission_total=self.mission_total,
+            armed=self.armed,
         )
 
     @classmethod
@@ -100,6 +103,7 @@ class VehicleState:
             mode=None if mode is None else int(num(mode)),
             mission_seq=int(num(p["mission_seq"])),
             mission_total=int(num(p["mission_total"])),
+            armed=p.get("armed") is not False,
         )
 
     def pos_at(self, t_s: float) -> Vec3:

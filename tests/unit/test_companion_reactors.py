@@ -58,7 +58,7 @@ from protocol.frames import LocalTangentPlane, to_lat_e7, to_lon_e7
 from protocol.keys import radio_tx_key
 from protocol.mavlink import ampe_dialect
 from protocol.mavlink.messages import CustodyEvent, custody_report_message, data_message_id
-from protocol.mavlink.modes import PlaneMode
+from protocol.mavlink.modes import PlaneMode, heartbeat_base_mode
 from protocol.plan import UavPlan
 from protocol.trex import Agent, Reactor, Token
 
@@ -70,7 +70,8 @@ FRAMES = Codec(RadioFrame)
 
 
 class FakeAutopilot:
-    """An in-memory autopilot: flies north at 18 m/s, streams telemetry, obeys mode commands."""
+    """An in-memory autopilot: flies north at 18 m/s, streams telemetry, obeys mode commands;
+    armed (airborne) until ``armed`` is cleared (recovered)."""
 
     def __init__(self, mode: int = PlaneMode.AUTO) -> None:
         self.dialect: ModuleType = ampe_dialect()
@@ -80,6 +81,7 @@ class FakeAutopilot:
         self._inbox: deque[Any] = deque()
         self.sent: list[Any] = []
         self.mode = mode
+        self.armed = True
         self.pos_ned_m = (0.0, 0.0, -100.0)
         self.mode_commands: list[int] = []
 
@@ -104,7 +106,8 @@ class FakeAutopilot:
         self.pos_ned_m = (18.0 * t_s, 0.0, -100.0)
         lat, lon, alt = LTP.ned_to_geodetic(self.pos_ned_m)
         ms = int(t_s * 1000)
-        self._emit(self._own.heartbeat_encode(1, 3, 0, self.mode, 4))
+        base_mode = heartbeat_base_mode(self.mode, armed=self.armed)
+        self._emit(self._own.heartbeat_encode(1, 3, base_mode, self.mode, 4))
         self._emit(self._own.attitude_encode(ms, 0.0, 0.05, 0.0, 0.0, 0.0, 0.0))
         self._emit(self._own.global_position_int_encode(ms, to_lat_e7(lat), to_lon_e7(lon), int(alt * 1000),
                                                         int(alt * 1000), 1800, 0, 0, 0))
@@ -255,6 +258,23 @@ def test_the_flight_log_has_a_row_per_nmpc_step_with_the_inputs_applied_within_t
     # The fake autopilot flies the NMPC's commands along the plan: close to the reference, on time.
     assert np.all(log.state_values[:, 4] < 30.0) and np.all(np.abs(log.state_values[:, 5]) < 2.0)
     assert np.all(log.feedback_ms > 0.0) and np.isfinite(log.prepare_ms[1:]).all()
+
+
+def test_a_disarmed_vehicle_is_not_flown(tmp_path: Path) -> None:
+    """The vehicle is recovered (its heartbeat says disarmed) mid-plan: the companion lets go
+    and runs no more NMPC steps on it."""
+    clock = ManualClock()
+    autopilot = FakeAutopilot(mode=PlaneMode.AUTO)
+    agent, nav, mpc = flight_agent(autopilot, lambda: guidance(tmp_path), clock)
+    with agent:
+        fly(agent, autopilot, clock, 6 * TICKS)
+        assert autopilot.mode == PlaneMode.GUIDED and mpc.stats.steps > 0
+        autopilot.armed = False
+        fly(agent, autopilot, clock, 2 * TICKS)
+        steps = mpc.stats.steps
+        fly(agent, autopilot, clock, 6 * TICKS)
+    assert nav.release_reason == "vehicle disarmed"
+    assert mpc.stats.steps == steps
 
 
 def test_a_failing_nmpc_hands_the_vehicle_back_to_auto(tmp_path: Path) -> None:
