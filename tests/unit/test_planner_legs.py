@@ -6,30 +6,42 @@ with the speed sectors integer at the stops (the UAV turns at v_min or more ther
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
 
 from ground_station.planning.legs import LegBounds
 from ground_station.planning.optimality import leg_costs
+from ground_station.planning.problem import PlanningProblem
 from ground_station.planning.timing import UavTimingModel
 from tests.unit._planner_cases import brute_force_by_leaf, tiny_case
+
+
+def _flyable_leaves(
+    problem: PlanningProblem, legs: LegBounds
+) -> Iterator[tuple[int, int, float, UavTimingModel, list[float]]]:
+    """Per leaf (visit step, home step) of the one-node case that brute force can fly: its
+    optimum acceleration, its timing model and its leg costs."""
+    gamma = problem.params.gamma_finish
+    n_steps = problem.params.horizon_steps
+    for (visit, home), obj in brute_force_by_leaf(problem).items():
+        model = UavTimingModel(problem, "u1", ("n1",), (visit,), home, slack_steps=0, later_steps=n_steps)
+        yield visit, home, obj - gamma * home, model, leg_costs(problem, legs, model, (visit,), home)
 
 
 def test_leg_cuts_stay_below_brute_force_for_every_leaf_and_raise_some() -> None:
     # a node 200 m north: flown in one step (190 m) it is a straight leg; given more steps
     # the UAV cannot slow below 18 m/s and must turn to waste the distance
     problem = tiny_case(200.0)
-    gamma = problem.params.gamma_finish
-    exact = {leaf: obj - gamma * leaf[1] for leaf, obj in brute_force_by_leaf(problem).items()}
     legs = LegBounds(problem)
     n_steps = problem.params.horizon_steps
     raised = 0
-    for (visit, home), acc in exact.items():
-        model = UavTimingModel(problem, "u1", ("n1",), (visit,), home, slack_steps=0, later_steps=n_steps)
+    flyable = set()
+    for visit, home, acc, model, costs in _flyable_leaves(problem, legs):
+        flyable.add((visit, home))
         relaxed = model.evaluate_bound((visit,), home)
         assert relaxed is not None, f"visit {visit}, home {home}: flyable, yet the LP found no path"
-        costs = leg_costs(problem, legs, model, (visit,), home)
         with_legs = model.bound_with_legs((visit,), home, costs)
         assert with_legs is not None
         assert with_legs <= acc + 1e-6, f"visit {visit}, home {home}: leg cuts {with_legs} > optimum {acc}"
@@ -38,7 +50,7 @@ def test_leg_cuts_stay_below_brute_force_for_every_leaf_and_raise_some() -> None
     assert raised > 0, "no leaf's bound was raised by the leg cuts: the test checks nothing"
     # a leaf that cannot be flown has no brute-force path; its legs say so
     for visit, home in itertools.product(range(1, n_steps + 1), repeat=2):
-        if home >= visit and (visit, home) not in exact:
+        if home >= visit and (visit, home) not in flyable:
             model = UavTimingModel(problem, "u1", ("n1",), (visit,), home, slack_steps=0, later_steps=n_steps)
             costs = leg_costs(problem, legs, model, (visit,), home)
             assert (
@@ -52,14 +64,8 @@ def test_turn_bound_stays_below_brute_force_for_every_leaf_and_raises_some() -> 
     # sectors integer at the stops: at least the leg-cut bound, at most the leaf's optimum,
     # and above the leg cuts where the UAV turns at a node it reaches with time to spare
     problem = tiny_case(200.0)
-    gamma = problem.params.gamma_finish
-    exact = {leaf: obj - gamma * leaf[1] for leaf, obj in brute_force_by_leaf(problem).items()}
-    legs = LegBounds(problem)
-    n_steps = problem.params.horizon_steps
     raised = 0
-    for (visit, home), acc in exact.items():
-        model = UavTimingModel(problem, "u1", ("n1",), (visit,), home, slack_steps=0, later_steps=n_steps)
-        costs = leg_costs(problem, legs, model, (visit,), home)
+    for visit, home, acc, model, costs in _flyable_leaves(problem, LegBounds(problem)):
         with_legs = model.bound_with_legs((visit,), home, costs)
         turned = model.turn_bound((visit,), home, 10.0, costs)
         assert with_legs is not None and turned is not None
