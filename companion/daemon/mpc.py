@@ -241,13 +241,13 @@ class MpcReactor(Reactor):
             setpoint = ctl.feedback(t_s, state)
             feedback_s = time.perf_counter() - wall0
             self.stats.feedback_wall_s.append(feedback_s)
-            self._log_step(ctl, t_s, state, setpoint, feedback_s)
         except Exception as exc:  # any solver or model error: the controller is rebuilt next step
             _log.warning("NMPC step at %.2f s failed: %s", t_s, exc)
             self._controller = None
             self._fail(t_s, f"nmpc error: {exc}")
             return None
         self.stats.steps += 1
+        self._log_step(ctl, t_s, state, setpoint, feedback_s)
         self._prepare_for_s = t_s + self.settings.dt_s
         if setpoint.fallback is not None or not all(
                 math.isfinite(v) for v in (setpoint.roll_rad, setpoint.pitch_rad, setpoint.yaw_rad)):
@@ -262,19 +262,25 @@ class MpcReactor(Reactor):
 
     def _log_step(self, ctl: Controller, t_s: float, state: AircraftState, setpoint: AttitudeSetpoint,
                   feedback_s: float) -> None:
-        """One row of the flight log (opened at the first step, with this NMPC's channels)."""
+        """One row of the flight log (opened at the first step, with this NMPC's channels). A log
+        that cannot be written (a full disk) is given up, with a warning: it never stops the
+        NMPC flying."""
         if self._flight_log_path is None:
             return
-        if self._flight_log is None:
-            inputs, states = ctl.log_channels
-            self._flight_log = FlightLogWriter(self._flight_log_path, uav_id=self.uav_id,
-                                               formulation=ctl.name, dt_s=self.settings.dt_s,
-                                               inputs=inputs, states=states)
         ref = ctl.reference
         error_m, ahead_s = (math.nan, math.nan) if ref is None else tracking_errors(ref, t_s, state.pos_ned_m)
         prepare = self.stats.prepare_wall_s
-        self._flight_log.record(t_s, logged_state_values(state, error_m, ahead_s), setpoint.inputs,
-                                feedback_s=feedback_s, prepare_s=prepare[-1] if prepare else None)
+        try:
+            if self._flight_log is None:
+                inputs, states = ctl.log_channels
+                self._flight_log = FlightLogWriter(self._flight_log_path, uav_id=self.uav_id,
+                                                   formulation=ctl.name, dt_s=self.settings.dt_s,
+                                                   inputs=inputs, states=states)
+            self._flight_log.record(t_s, logged_state_values(state, error_m, ahead_s), setpoint.inputs,
+                                    feedback_s=feedback_s, prepare_s=prepare[-1] if prepare else None)
+        except OSError as exc:
+            _log.warning("flight log %s: %s; no more steps are logged", self._flight_log_path, exc)
+            self._flight_log_path = None
 
     def close(self) -> None:
         """Close the flight log, if one is open."""

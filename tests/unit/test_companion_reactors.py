@@ -260,6 +260,20 @@ def test_the_flight_log_has_a_row_per_nmpc_step_with_the_inputs_applied_within_t
     assert np.all(log.feedback_ms > 0.0) and np.isfinite(log.prepare_ms[1:]).all()
 
 
+def test_a_flight_log_that_cannot_be_written_does_not_stop_the_nmpc(tmp_path: Path) -> None:
+    """The log's folder cannot be made (a file is in the way, as a full disk refuses a write):
+    the NMPC flies on, every step good, with nothing logged."""
+    (tmp_path / "not_a_dir").write_text("")
+    clock = ManualClock()
+    autopilot = FakeAutopilot(mode=PlaneMode.AUTO)
+    agent, _nav, mpc = flight_agent(autopilot, lambda: guidance(tmp_path), clock,
+                                    flight_log=tmp_path / "not_a_dir" / "uav1.jsonl")
+    with agent:
+        fly(agent, autopilot, clock, 10 * TICKS)
+    assert mpc.stats.steps >= 8 and mpc.stats.failures == 0 and mpc.healthy
+    assert autopilot.mode == PlaneMode.GUIDED
+
+
 def test_a_disarmed_vehicle_is_not_flown(tmp_path: Path) -> None:
     """The vehicle is recovered (its heartbeat says disarmed) mid-plan: the companion lets go
     and runs no more NMPC steps on it."""
