@@ -83,11 +83,13 @@ def logged_state_channels(*, airspeed_m_s: tuple[float, float], roll_max_rad: fl
     """:data:`LOGGED_STATES` with a formulation's bounds on them (soft or enforced through its
     commands) and its trim; altitude and the tracking errors have neither."""
     pitch_lo = None if pitch_max_rad is None else -pitch_max_rad
-    return (
-        Channel(name="airspeed_m_s", lo=airspeed_m_s[0], hi=airspeed_m_s[1], trim=trim_airspeed_m_s),
-        Channel(name="roll_rad", lo=-roll_max_rad, hi=roll_max_rad, trim=0.0),
-        Channel(name="pitch_rad", lo=pitch_lo, hi=pitch_max_rad, trim=trim_pitch_rad),
-        Channel(name="altitude_m"),
-        Channel(name="tracking_error_m"),
-        Channel(name="ahead_of_reference_s", trim=0.0),
+    bounds: tuple[tuple[float | None, float | None, float | None], ...] = (  # (lo, hi, trim), in order
+        (airspeed_m_s[0], airspeed_m_s[1], trim_airspeed_m_s),
+        (-roll_max_rad, roll_max_rad, 0.0),
+        (pitch_lo, pitch_max_rad, trim_pitch_rad),
+        (None, None, None),
+        (None, None, None),
+        (None, None, 0.0),
     )
+    return tuple(Channel(name=name, lo=lo, hi=hi, trim=trim)
+                 for name, (lo, hi, trim) in zip(LOGGED_STATES, bounds, strict=True))

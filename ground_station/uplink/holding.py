@@ -34,13 +34,13 @@ import numpy as np
 from protocol.mission import TimedWaypoint, Vec3
 from protocol.plan import Plan
 from protocol.scenario import Scenario
+from protocol.units import GRAVITY_M_S2
 
 ROTATION_STEPS = 720  # ring rotations tried: 0.5 deg apart
 DEFAULT_LOITER_RADIUS_M = 80.0  # the autopilots' AMPE_LOIT_RAD default
 HOLDING_BANK_DEG = 25.0
 """The bank a holding circle is sized for: below the autopilot's 30 deg limit, which keeps the
 rest for gusts and for capturing the circle."""
-GRAVITY_M_S2 = 9.80665
 
 
 def holding_loiter_radius_m(scenario: Scenario) -> float:
