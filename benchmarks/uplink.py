@@ -9,12 +9,15 @@ The ``loopback`` rows (no emulator, client straight to the server) are the basel
 and protocol-processing time that no link model accounts for.
 
 ``uplink_s`` is the time from MISSION_COUNT to the end of the transfer (final ACK, or the
-lost-ACK settlement); ``confirmed_s`` adds the verifying download. ``lower_bound_s`` is
-what the standard protocol needs at best: (items + 1) round trips at the profile's minimum
-one-way delay, plus the serialisation time of every frame (COUNT, the requests, the items,
-the ACK) at the link rate. ``ratio`` = median ``uplink_s`` / ``lower_bound_s``;
-``mean_jitter_bound_s`` is the same bound with each direction's mean jitter added to the
-round trip (the bound itself ignores jitter), and ``mean_jitter_ratio`` the median against it.
+lost-ACK settlement); ``confirmed_s`` adds the verifying download. ``lower_bound_s`` is the
+least expected time of the standard protocol on the emulated link: (items + 1) round trips
+at the profile's mean one-way delays, plus the serialisation time of every frame (COUNT, the
+requests, the items, the ACK) at the link rate. ``ratio`` = median ``uplink_s`` /
+``lower_bound_s``. The emulator adds a uniform ``[0, jitter_s]`` to every frame's delay: a
+transfer of 2 (items + 1) frames in strict turn adds that many independent draws, whose sum
+sits at its mean, so no client's median can be below that bound by more than noise. The
+``min_delay_bound_s`` (every draw zero: the floor no single transfer can beat) and
+``min_delay_ratio`` are kept beside it.
 
 The ``compact`` rows (``method`` = ``compact``, shown as ``iridium_sbd/compact``) send the
 same kind of timed plan with :class:`~ground_station.uplink.CompactPlanUplink` over the
@@ -24,8 +27,10 @@ through the control port) to the real companion daemon, which installs it on a S
 every chunk, ``confirmed_s`` to the companion's matching AMPE_PLAN_SUMMARY (its local upload
 and verifying download included); ``frames`` / ``bytes`` count what the ground station put
 on the link. Their ``lower_bound_s`` is the pipelined best case of the chunk transfer: every
-chunk frame serialised back to back at the link rate, plus one minimum one-way delay up, the
-last ACK's serialisation and one minimum one-way delay down. The standard protocol's rows
+chunk frame serialised back to back at the link rate, plus one mean one-way delay up, the
+last ACK's serialisation and one mean one-way delay down (``min_delay_bound_s`` with the
+minimum delays). Such a transfer is one or a few draws of the delay each way, so the median of
+two uploads may fall on either side of that expected time; the floor still holds. The standard protocol's rows
 for ``iridium_sbd`` are the comparison (it times out there).
 
 A last ``relay_cpu`` row measures the emulator's own CPU share while it relays traffic
@@ -92,20 +97,24 @@ def _frame_sizes() -> dict[str, int]:
 
 
 def lower_bound_s(
-    profile_name: str, items: int, sizes: dict[str, int], *, mean_jitter: bool = False
+    profile_name: str, items: int, sizes: dict[str, int], *, min_delay: bool = False
 ) -> float:
-    """(items + 1) minimum round trips + serialisation of every frame of the upload.
-
-    With ``mean_jitter`` the round trip includes the mean jitter (half the jitter range of
-    each direction): what an ideal client would need on average over the emulated link.
-    """
+    """(items + 1) mean round trips + serialisation of every frame of the upload: what an
+    ideal client needs on average over the emulated link. With ``min_delay`` the round trips
+    are at the minimum delays (every jitter draw zero)."""
     link = profile("ideal" if profile_name == LOOPBACK else profile_name)
     round_trip_s = link.up.delay_s + link.down.delay_s
-    if mean_jitter:
-        round_trip_s += 0.5 * (link.up.jitter_s + link.down.jitter_s)
+    if not min_delay:
+        round_trip_s += _mean_jitter_s(profile_name)
     up_s = link.up.serialization_s(sizes["count"]) + items * link.up.serialization_s(sizes["item"])
     down_s = items * link.down.serialization_s(sizes["request"]) + link.down.serialization_s(sizes["ack"])
     return (items + 1) * round_trip_s + up_s + down_s
+
+
+def _mean_jitter_s(profile_name: str) -> float:
+    """The mean jitter a round trip adds: half of each direction's uniform jitter range."""
+    link = profile("ideal" if profile_name == LOOPBACK else profile_name)
+    return 0.5 * (link.up.jitter_s + link.down.jitter_s)
 
 
 def _ratio(time_s: float | None, bound_s: float | None) -> float | None:
@@ -142,7 +151,7 @@ def run_case(profile_name: str, loss_01: float, item_counts: list[int], repeats:
                 reports: list[TransferReport] = [client.upload(_mission(items)) for _ in range(repeats)]
                 ok = [r for r in reports if r.ok]
                 bound_s = lower_bound_s(profile_name, items, sizes)
-                jitter_bound_s = lower_bound_s(profile_name, items, sizes, mean_jitter=True)
+                min_bound_s = lower_bound_s(profile_name, items, sizes, min_delay=True)
                 uplink = statistics.median(r.transfer_s or r.duration_s for r in ok) if ok else None
                 rows.append(
                     {
@@ -154,9 +163,9 @@ def run_case(profile_name: str, loss_01: float, item_counts: list[int], repeats:
                         "uplink_s": uplink,
                         "confirmed_s": statistics.median(r.duration_s for r in ok) if ok else None,
                         "lower_bound_s": bound_s,
-                        "mean_jitter_bound_s": jitter_bound_s,
+                        "min_delay_bound_s": min_bound_s,
                         "ratio": _ratio(uplink, bound_s),
-                        "mean_jitter_ratio": _ratio(uplink, jitter_bound_s),
+                        "min_delay_ratio": _ratio(uplink, min_bound_s),
                         "successes": len(ok),
                         "repeats": repeats,
                         "results": sorted({r.result.value for r in reports}),
@@ -178,11 +187,15 @@ def run_case(profile_name: str, loss_01: float, item_counts: list[int], repeats:
     return rows
 
 
-def compact_lower_bound_s(chunk_frame_bytes: list[int], ack_frame_bytes: int) -> float:
-    """Chunk frames back to back at the link rate, one-way delay up, the last ACK, one-way delay down."""
+def compact_lower_bound_s(
+    chunk_frame_bytes: list[int], ack_frame_bytes: int, *, min_delay: bool = False
+) -> float:
+    """Chunk frames back to back at the link rate, the mean one-way delay up, the last ACK, the
+    mean one-way delay down (with ``min_delay``, the minimum delays)."""
     link = profile("iridium_sbd")
     up_s = sum(link.up.serialization_s(size) for size in chunk_frame_bytes)
-    return up_s + link.up.delay_s + link.down.serialization_s(ack_frame_bytes) + link.down.delay_s
+    delays_s = link.up.delay_s + link.down.delay_s + (0.0 if min_delay else _mean_jitter_s("iridium_sbd"))
+    return up_s + link.down.serialization_s(ack_frame_bytes) + delays_s
 
 
 def _compact_frame_sizes(log: list[tuple[str, float, Any]]) -> tuple[list[int], int]:
@@ -205,7 +218,6 @@ def run_compact(item_counts: list[int], losses: list[float], repeats: int) -> li
 
     rows: list[dict[str, Any]] = []
     plan_id = 1
-    jitter_s = profile("iridium_sbd").up.jitter_s + profile("iridium_sbd").down.jitter_s
     with tempfile.TemporaryDirectory(prefix="ampe-compact-bench-") as tmp, \
             compact_rig(Path(tmp), propagation_s=None, loss_01=0.0) as rig:
         for loss_01 in losses:
@@ -222,9 +234,10 @@ def run_compact(item_counts: list[int], losses: list[float], repeats: int) -> li
                         sent.append((uplink.last_stats, rig.port.log[log_start:]))
                 ok = [r for r in reports if r.ok]
                 chunks = sent[-1][0].chunks if sent else 0
-                bound_s = compact_lower_bound_s(*_compact_frame_sizes(sent[-1][1])) if sent else None
+                frame_sizes = _compact_frame_sizes(sent[-1][1]) if sent else None
+                bound_s, min_bound_s = (None, None) if frame_sizes is None else (
+                    compact_lower_bound_s(*frame_sizes), compact_lower_bound_s(*frame_sizes, min_delay=True))
                 uplink_s = statistics.median(r.transfer_s or r.duration_s for r in ok) if ok else None
-                jitter_bound_s = None if bound_s is None else bound_s + 0.5 * jitter_s
                 rows.append(
                     {
                         "case": "compact_upload",
@@ -238,9 +251,9 @@ def run_compact(item_counts: list[int], losses: list[float], repeats: int) -> li
                         "uplink_s": uplink_s,
                         "confirmed_s": statistics.median(r.duration_s for r in ok) if ok else None,
                         "lower_bound_s": bound_s,
-                        "mean_jitter_bound_s": jitter_bound_s,
+                        "min_delay_bound_s": min_bound_s,
                         "ratio": _ratio(uplink_s, bound_s),
-                        "mean_jitter_ratio": _ratio(uplink_s, jitter_bound_s),
+                        "min_delay_ratio": _ratio(uplink_s, min_bound_s),
                         "successes": len(ok),
                         "repeats": repeats,
                         "results": sorted({r.result.value for r in reports}),
@@ -316,7 +329,7 @@ def _format_row(row: dict[str, Any]) -> str:
     return (
         f"{name:<19} {row['items']:>5} {row['loss']:>5.2f} {_fmt(row['uplink_s'], '9.3f')} "
         f"{_fmt(row['confirmed_s'], '11.3f')} {_fmt(row['lower_bound_s'], '9.3f')} "
-        f"{_fmt(row['ratio'], '6.2f')} {_fmt(row.get('mean_jitter_ratio'), '8.2f')} "
+        f"{_fmt(row['ratio'], '6.2f')} {_fmt(row.get('min_delay_ratio'), '8.2f')} "
         f"{row['successes']:>3}/{row['repeats']:<3} {row['retransmissions']:>6} {row['restarts']:>5} "
         f"{_fmt(row.get('frames'), '6.0f')} {_fmt(row.get('bytes'), '6.0f')}  {','.join(row['results'])}"
     )
@@ -324,7 +337,7 @@ def _format_row(row: dict[str, Any]) -> str:
 
 HEADER = (
     f"{'profile':<19} {'items':>5} {'loss':>5} {'uplink_s':>9} {'confirmed_s':>11} {'bound_s':>9} "
-    f"{'ratio':>6} {'mj_ratio':>8} {'ok':>7} {'retx':>6} {'rstrt':>5} {'frames':>6} {'bytes':>6}  results"
+    f"{'ratio':>6} {'md_ratio':>8} {'ok':>7} {'retx':>6} {'rstrt':>5} {'frames':>6} {'bytes':>6}  results"
 )
 
 
