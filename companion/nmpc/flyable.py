@@ -16,13 +16,14 @@ means - pass each node at its planned time - and makes the geometry flyable:
 * a corner whose fillet would have to shrink below the radius the X-8 can turn at the
   autopilot's bank limit even slowed by a fifth (a near U-turn onto a short leg, such as the
   leg from the base to the holding point) is flown as an apex turn instead: a circle of the
-  design radius (smaller, down to that of the bank limit, when a waypoint next to it would lie
-  inside it) whose far point, seen along the corner's bisector, is the node, joined and left
-  along tangents from the previous and to the next waypoint. The UAV turns before the
-  node, inside the corner, and passes over the node at the top of the turn, with no swing
-  beyond it (into the sectors the other UAVs come home from, past the base). The shrunk fillet,
-  15-30 m there, is flyable only slowly: the NMPC flew it at 13 m/s, the edge of its airspeed
-  range, at the bank limit and 20-30 m off the path;
+  design radius (smaller when a waypoint next to it would lie inside it, but no smaller than
+  that bank-limit radius) whose far point, seen along the corner's bisector, is the node,
+  joined and left along tangents from the previous and to the next waypoint. The UAV turns
+  before the node, inside the corner, and passes over the node at the top of the turn, with
+  no swing beyond it (into the sectors the other UAVs come home from, past the base). Which
+  corners are apex turns is decided once per construction, on the waypoints themselves. The
+  shrunk fillet, 10-30 m there, is flyable only slowly: the NMPC flew it at 13 m/s, the edge
+  of its airspeed range, at the bank limit and 20-30 m off the path;
 * a hold of at least ``min_loop_fraction`` of a turn circle becomes whole loops of a circle
   through the node (tangent to the path there), so the UAV stays near the node for the hold;
   a shorter hold is absorbed in the next leg's speed;
@@ -349,7 +350,8 @@ def _refine(pts: FloatArray, times: FloatArray, holds: FloatArray, index: list[i
     or the long way (-1) round, after whole loops at the start when the loop seconds are > 0."""
     n = len(pts)
     nodes_ne = pts[:, 0:2]
-    ne = _corners_over_nodes(nodes_ne, leg_speed, s)
+    apex_at = _apex_corners(nodes_ne, leg_speed, s)
+    ne = _corners_over_nodes(nodes_ne, leg_speed, s, apex_at)
     if start_course_rad is not None:
         # The first leg starts where the entry turn ends, not at the UAV: the first corner is
         # placed for that (shorter) leg, so that its fillet, too, passes over the node.
@@ -359,7 +361,7 @@ def _refine(pts: FloatArray, times: FloatArray, holds: FloatArray, index: list[i
                 break
             after_entry = nodes_ne.copy()
             after_entry[0] = entry[4]
-            ne = _corners_over_nodes(after_entry, leg_speed, s)
+            ne = _corners_over_nodes(after_entry, leg_speed, s, apex_at)
             ne[0] = nodes_ne[0]
     legs = np.diff(ne, axis=0)
     leg_len = np.linalg.norm(legs, axis=1)
@@ -404,7 +406,7 @@ def _refine(pts: FloatArray, times: FloatArray, holds: FloatArray, index: list[i
         f = None if last else _fillet(ne[k], dirs[k - 1], dirs[k], float(leg_len[k - 1]), float(leg_len[k]),
                                       s.turn_radius_m(float(max(leg_speed[k - 1], leg_speed[k]))), s)
         turn_v = float(leg_speed[k - 1])  # an apex turn is flown at the speed it is come in with
-        apex = None if f is None else _apex_turn(here, ne[k], ne[k + 1], f, turn_v, s)
+        apex = _apex_turn(here, ne[k], ne[k + 1], dirs[k - 1], dirs[k], turn_v, s) if k in apex_at else None
         if apex is not None:
             f = None
             r, side = apex.radius_m, apex.side
@@ -544,22 +546,46 @@ class _ApexTurn:
                 self.side * np.array([-math.sin(ang), math.cos(ang)]))
 
 
-def _apex_turn(from_ne: FloatArray, node_ne: FloatArray, next_ne: FloatArray, fillet: _Fillet,
-               speed_m_s: float, s: RefineSettings) -> _ApexTurn | None:
-    """The apex turn at a node whose ``fillet`` is too tight to fly at ``speed_m_s`` (see the
-    module docstring), from ``from_ne`` to ``next_ne``: of the design radius for that speed, or
-    the largest that leaves both points outside the circle; ``None`` when the fillet is flyable,
-    or when that largest radius is below the bank limit's (the fillet stays then)."""
-    if fillet.radius_m >= s.limit_radius_m(s.min_turn_speed_fraction * speed_m_s):
+def _apex_corners(nodes_ne: FloatArray, leg_speed: FloatArray, s: RefineSettings) -> frozenset[int]:
+    """The waypoints to turn at by an apex turn (see the module docstring): those whose fillet
+    would be tighter than the bank limit's radius at ``min_turn_speed_fraction`` of the speed
+    coming in, and where an apex turn of at least that radius leaves the waypoints before and
+    after it outside its circle. Decided once, on the waypoints themselves, so that the corners
+    placed over the nodes and the path built on them agree."""
+    out = set()
+    for k in range(1, len(nodes_ne) - 1):
+        leg_in, leg_out = nodes_ne[k] - nodes_ne[k - 1], nodes_ne[k + 1] - nodes_ne[k]
+        len_in, len_out = float(np.linalg.norm(leg_in)), float(np.linalg.norm(leg_out))
+        d_in, d_out = leg_in / len_in, leg_out / len_out
+        f = _fillet(nodes_ne[k], d_in, d_out, len_in, len_out,
+                    s.turn_radius_m(float(max(leg_speed[k - 1], leg_speed[k]))), s)
+        least_m = s.limit_radius_m(s.min_turn_speed_fraction * float(leg_speed[k - 1]))
+        if f is None or f.radius_m >= least_m:
+            continue
+        turn = _apex_turn(nodes_ne[k - 1], nodes_ne[k], nodes_ne[k + 1], d_in, d_out,
+                          float(leg_speed[k - 1]), s)
+        if turn is not None and turn.radius_m >= least_m:
+            out.add(k)
+    return frozenset(out)
+
+
+def _apex_turn(from_ne: FloatArray, node_ne: FloatArray, next_ne: FloatArray, d_in: FloatArray,
+               d_out: FloatArray, speed_m_s: float, s: RefineSettings) -> _ApexTurn | None:
+    """The apex turn at a node between legs of directions ``d_in`` and ``d_out`` (see the module
+    docstring), from ``from_ne`` to ``next_ne``: of the design radius for ``speed_m_s``, or the
+    largest that leaves both points outside the circle; ``None`` when that is under
+    ``min_radius_m`` or the legs do not turn."""
+    delta = _turn_angle(d_in, d_out)
+    inward = d_out - d_in  # along the corner's bisector, into the turn
+    if abs(delta) < 1e-3 or float(np.linalg.norm(inward)) < 1e-9:
         return None
-    inward = fillet.center_ne - node_ne  # along the corner's bisector, into the turn
     u = inward / float(np.linalg.norm(inward))
     r = min(s.turn_radius_m(speed_m_s), _APEX_FIT * _clear_radius_m(from_ne - node_ne, u),
             _APEX_FIT * _clear_radius_m(next_ne - node_ne, u))
-    if r < s.limit_radius_m(speed_m_s):
+    if r < s.min_radius_m:
         return None
     center = node_ne + r * u
-    side = math.copysign(1.0, fillet.sweep_rad)
+    side = 1.0 if delta >= 0.0 else -1.0  # N-E axes: a positive cross product turns right
     d_from, d_next = float(np.linalg.norm(from_ne - center)), float(np.linalg.norm(next_ne - center))
     ang_from = math.atan2(from_ne[1] - center[1], from_ne[0] - center[0])
     ang_next = math.atan2(next_ne[1] - center[1], next_ne[0] - center[0])
@@ -580,7 +606,8 @@ def _apex_turn(from_ne: FloatArray, node_ne: FloatArray, next_ne: FloatArray, fi
                      sweep_out_rad=sweep(ang_apex, ang_out), end_ne=on_circle(ang_out))
 
 
-def _corners_over_nodes(nodes_ne: FloatArray, leg_speed: FloatArray, s: RefineSettings) -> FloatArray:
+def _corners_over_nodes(nodes_ne: FloatArray, leg_speed: FloatArray, s: RefineSettings,
+                        apex_at: frozenset[int]) -> FloatArray:
     """The corners of the refined path: each waypoint between two legs moved out along its corner's
     bisector until the fillet's midpoint lies on the waypoint.
 
@@ -589,21 +616,18 @@ def _corners_over_nodes(nodes_ne: FloatArray, leg_speed: FloatArray, s: RefineSe
     that much shorter slows the reference below the plan's speed. Moving the corner out passes
     over every node on a path a little longer than the crude one. Each pass moves every corner by
     its fillet's miss; a fillet held to ``max_leg_fraction`` of its legs grows by less than half
-    of what its corner moves, so the passes converge. A corner flown as an apex turn stays
-    on its node: the turn passes over it."""
+    of what its corner moves, so the passes converge. The corners ``apex_at`` (apex turns) stay on
+    their nodes: the turn passes over them."""
     corners = nodes_ne.copy()
     for _ in range(_APEX_PASSES):
         for k in range(1, len(corners) - 1):
+            if k in apex_at:
+                continue
             leg_in, leg_out = corners[k] - corners[k - 1], corners[k + 1] - corners[k]
             len_in, len_out = float(np.linalg.norm(leg_in)), float(np.linalg.norm(leg_out))
             f = _fillet(corners[k], leg_in / len_in, leg_out / len_out, len_in, len_out,
                         s.turn_radius_m(float(max(leg_speed[k - 1], leg_speed[k]))), s)
-            if f is None:
-                continue
-            apex = _apex_turn(corners[k - 1], nodes_ne[k], corners[k + 1], f, float(leg_speed[k - 1]), s)
-            if apex is not None:
-                corners[k] = nodes_ne[k]
-            else:
+            if f is not None:
                 corners[k] = corners[k] + (nodes_ne[k] - f.apex()[0])
     return corners
 

@@ -138,6 +138,30 @@ def test_an_apex_turn_shrinks_to_leave_a_near_holding_point_outside_it() -> None
     assert ref.passages[1].miss_m < 1e-6
 
 
+def test_an_apex_turn_too_tight_for_the_design_bank_still_passes_over_the_base() -> None:
+    """UAV 1's last legs in the four-moving-nodes mission: from its last node it turns for home,
+    comes in from the south-west at 19-20 m/s with its holding point 150 m back. The turn that
+    fits there is tighter than the design radius (the fillet far tighter still); it is still
+    flown as an apex turn, its corner on the base (a fillet whose corner was moved out along the
+    bisector once swung 100 m past the base, across the other UAV's way home): the path passes
+    over the base on time, with nothing more than 2 m past it."""
+    settings = RefineSettings()
+    node, base, holding = (-445.6, -1091.0, -100.0), (-9.0, -9.0, -100.0), (-104.4, -122.2, -100.0)
+    wps = [TimedWaypoint(pos_ned_m=node, arrival_s=75.0), TimedWaypoint(pos_ned_m=base, arrival_s=135.0),
+           TimedWaypoint(pos_ned_m=holding, arrival_s=142.6)]
+    ref = refine_waypoints((891.0, -445.1, -100.0), 0.0, wps, settings)
+    at_base = ref.passages[1]
+    assert at_base.miss_m < 1e-6 and at_base.t_s == pytest.approx(135.0)
+    speed_in = float(ref.speeds_m_s[1])
+    turn_m = ref.radii_m[1]
+    assert settings.limit_radius_m(settings.min_turn_speed_fraction * speed_in) <= turn_m
+    assert turn_m < settings.turn_radius_m(speed_in)
+    way_in = np.array(base[:2]) - np.array(node[:2])
+    way_in /= np.linalg.norm(way_in)
+    beyond_m = (ref.path_points(0.5)[:, :2] - np.array(base[:2])) @ way_in
+    assert np.max(beyond_m) < 2.0
+
+
 def test_a_long_hold_is_flown_as_loops_through_the_node() -> None:
     settings = RefineSettings()
     wps = [TimedWaypoint(pos_ned_m=(500.0, 0.0, -100.0), arrival_s=25.0, hold_s=60.0),
