@@ -13,17 +13,6 @@ means - pass each node at its planned time - and makes the geometry flyable:
   corner is moved out along its bisector so that the fillet passes through the node (a fillet
   about the node itself would pass ``R (1 / cos(delta / 2) - 1)`` inside it, at sharp corners
   the edge of its radio range, on a path shorter and so slower than the plan's);
-* a corner whose fillet would have to shrink below the radius the X-8 can turn at the
-  autopilot's bank limit even slowed by a fifth (a near U-turn onto a short leg, such as the
-  leg from the base to the holding point) is flown as an apex turn instead: a circle of the
-  design radius (smaller when a waypoint next to it would lie inside it, but no smaller than
-  that bank-limit radius) whose far point, seen along the corner's bisector, is the node,
-  joined and left along tangents from the previous and to the next waypoint. The UAV turns
-  before the node, inside the corner, and passes over the node at the top of the turn, with
-  no swing beyond it (into the sectors the other UAVs come home from, past the base). Which
-  corners are apex turns is decided once per construction, on the waypoints themselves. The
-  shrunk fillet, 10-30 m there, is flyable only slowly: the NMPC flew it at 13 m/s, the edge
-  of its airspeed range, at the bank limit and 20-30 m off the path;
 * a hold of at least ``min_loop_fraction`` of a turn circle becomes whole loops of a circle
   through the node (tangent to the path there), so the UAV stays near the node for the hold;
   a shorter hold is absorbed in the next leg's speed;
@@ -66,8 +55,6 @@ _MIN_LEG_M = 1.0
 _SIZING_PASSES = 4
 _APEX_PASSES = 8
 _ENTRY_PASSES = 3
-_APEX_CLEARANCE = 1.05  # the points an apex turn joins lie at least this many radii from its centre
-_APEX_FIT = 0.98  # an apex circle shrunk to fit is this much smaller than the largest that fits
 
 
 class RefineError(ValueError):
@@ -85,9 +72,7 @@ class RefineSettings:
     ``min_lead_s``: see :func:`refine_plan`. When the first leg, entered the short way, would be
     flown slower than ``slack_speed_fraction`` of the plan's cruise speed, its slack is flown.
     ``max_speed_fraction``: no stretch is timed faster than this times the plan's fastest leg
-    after the first (see the module docstring). A fillet shrunk below the radius of a turn at
-    the autopilot's bank limit ``limit_bank_rad`` and ``min_turn_speed_fraction`` of the speed
-    the UAV comes in with becomes an apex turn (see the module docstring).
+    after the first (see the module docstring).
     """
 
     bank_rad: float = math.radians(22.0)
@@ -97,16 +82,10 @@ class RefineSettings:
     min_lead_s: float = 1.0
     slack_speed_fraction: float = 0.6
     max_speed_fraction: float = 1.25
-    limit_bank_rad: float = math.radians(30.0)
-    min_turn_speed_fraction: float = 0.8
 
     def turn_radius_m(self, ground_speed_m_s: float) -> float:
         """The radius of a steady turn at ``ground_speed_m_s`` and the design bank."""
         return max(self.min_radius_m, ground_speed_m_s**2 / (GRAVITY_M_S2 * math.tan(self.bank_rad)))
-
-    def limit_radius_m(self, ground_speed_m_s: float) -> float:
-        """The radius of a steady turn at ``ground_speed_m_s`` and the bank limit."""
-        return max(self.min_radius_m, ground_speed_m_s**2 / (GRAVITY_M_S2 * math.tan(self.limit_bank_rad)))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -350,8 +329,7 @@ def _refine(pts: FloatArray, times: FloatArray, holds: FloatArray, index: list[i
     or the long way (-1) round, after whole loops at the start when the loop seconds are > 0."""
     n = len(pts)
     nodes_ne = pts[:, 0:2]
-    apex_at = _apex_corners(nodes_ne, leg_speed, s)
-    ne = _corners_over_nodes(nodes_ne, leg_speed, s, apex_at)
+    ne = _corners_over_nodes(nodes_ne, leg_speed, s)
     if start_course_rad is not None:
         # The first leg starts where the entry turn ends, not at the UAV: the first corner is
         # placed for that (shorter) leg, so that its fillet, too, passes over the node.
@@ -361,7 +339,7 @@ def _refine(pts: FloatArray, times: FloatArray, holds: FloatArray, index: list[i
                 break
             after_entry = nodes_ne.copy()
             after_entry[0] = entry[4]
-            ne = _corners_over_nodes(after_entry, leg_speed, s, apex_at)
+            ne = _corners_over_nodes(after_entry, leg_speed, s)
             ne[0] = nodes_ne[0]
     legs = np.diff(ne, axis=0)
     leg_len = np.linalg.norm(legs, axis=1)
@@ -400,20 +378,11 @@ def _refine(pts: FloatArray, times: FloatArray, holds: FloatArray, index: list[i
             t_turn = float(path.knot_t[-1] + r * abs(sweep) / entry_speed)
             if t_turn < times[1] and leg_len[0] / (times[1] - t_turn) <= 1.25 * entry_speed:
                 path.knot(t_turn, float(pts[0, 2]))
-    late_s = 0.0  # how much later than planned the rest is flown, after apex turns
     for k in range(1, n):
         last = k == n - 1
         f = None if last else _fillet(ne[k], dirs[k - 1], dirs[k], float(leg_len[k - 1]), float(leg_len[k]),
                                       s.turn_radius_m(float(max(leg_speed[k - 1], leg_speed[k]))), s)
-        turn_v = float(leg_speed[k - 1])  # an apex turn is flown at the speed it is come in with
-        apex = _apex_turn(here, ne[k], ne[k + 1], dirs[k - 1], dirs[k], turn_v, s) if k in apex_at else None
-        if apex is not None:
-            f = None
-            r, side = apex.radius_m, apex.side
-            path.line(here, apex.start_ne)
-            path.arc(apex.center_ne, r, apex.start_ang_rad, apex.sweep_in_rad)
-            node_pt, node_dir = apex.apex()
-        elif f is None:
+        if f is None:
             path.line(here, ne[k])
             node_pt, node_dir, r = ne[k], dirs[k - 1], s.turn_radius_m(float(leg_speed[k - 1]))
             side = 1.0
@@ -425,11 +394,10 @@ def _refine(pts: FloatArray, times: FloatArray, holds: FloatArray, index: list[i
             node_pt, node_dir = f.apex()
             here = f.end_ne
         radii.append(float(r))
-        path.knot(float(times[k] + late_s), float(pts[k, 2]))
+        path.knot(float(times[k]), float(pts[k, 2]))
         passages.append(NodePassage(index=index[k], pos_ned_m=(float(node_pt[0]), float(node_pt[1]),
                                                                float(pts[k, 2])),
-                                    t_s=float(times[k] + late_s),
-                                    miss_m=float(np.linalg.norm(node_pt - nodes_ne[k]))))
+                                    t_s=float(times[k]), miss_m=float(np.linalg.norm(node_pt - nodes_ne[k]))))
         # A hold: whole loops at the leg's speed, on a circle of about the turn radius.
         loop_v = float(leg_speed[k - 1] if last else max(leg_speed[k - 1], leg_speed[k]))
         turns = holds[k] * loop_v / (2.0 * math.pi * r)
@@ -439,21 +407,9 @@ def _refine(pts: FloatArray, times: FloatArray, holds: FloatArray, index: list[i
             loop_center = node_pt + loop_r * side * np.array([-node_dir[1], node_dir[0]])
             loop_ang0 = math.atan2(node_pt[1] - loop_center[1], node_pt[0] - loop_center[0])
             path.arc(loop_center, loop_r, loop_ang0, side * 2.0 * math.pi * loops)
-            path.knot(float(times[k] + late_s + holds[k]), float(pts[k, 2]))
+            path.knot(float(times[k] + holds[k]), float(pts[k, 2]))
         if f is not None:
             path.arc(f.center_ne, r, f.start_ang_rad + f.sweep_rad / 2.0, f.sweep_rad / 2.0)
-        if apex is not None:
-            # The way out of the turn is longer than the crude leg: the turn is flown at its own
-            # speed, and when what is left of the leg's time is too short for the rest of it at
-            # max_speed_fraction of that speed, the rest of the plan is that much later.
-            path.arc(apex.center_ne, r, apex.apex_ang_rad, apex.sweep_out_rad)
-            here = apex.end_ne
-            leg_len[k] = float(np.linalg.norm(ne[k + 1] - here))
-            dirs[k] = (ne[k + 1] - here) / leg_len[k]
-            turned_s = float(times[k] + late_s + holds[k] + r * abs(apex.sweep_out_rad) / turn_v)
-            path.knot(turned_s, float(pts[k, 2]))
-            line_s = leg_len[k] / (s.max_speed_fraction * turn_v)
-            late_s = max(late_s, turned_s + line_s - float(times[k + 1]))
     path.line_on()
     return path.build(tuple(passages), tuple(radii))
 
@@ -511,103 +467,7 @@ def _fillet(corner_ne: FloatArray, d_in: FloatArray, d_out: FloatArray, len_in_m
                    sweep_rad=side * abs(delta))
 
 
-def _clear_radius_m(offset_ne: FloatArray, u: FloatArray) -> float:
-    """The largest radius ``r`` of a circle through the node with its centre ``r u`` from it
-    (``u`` a unit vector) that leaves the point ``offset_ne`` from the node at least
-    :data:`_APEX_CLEARANCE` radii from the centre: the positive root of
-    ``|q - r u|^2 = (c r)^2``."""
-    q2 = float(offset_ne @ offset_ne)
-    qu = float(offset_ne @ u)
-    a = _APEX_CLEARANCE**2 - 1.0
-    return (math.sqrt(qu * qu + a * q2) - qu) / a
-
-
-@dataclass(frozen=True, kw_only=True, eq=False)
-class _ApexTurn:
-    """The apex turn at a node (see the module docstring): from ``start_ne``, on the tangent from
-    the previous point, about ``center_ne`` through ``sweep_in_rad`` to the node at
-    ``apex_ang_rad``, then through ``sweep_out_rad`` to ``end_ne``, on the tangent to the next
-    point. ``side`` is +1 for a turn to the right."""
-
-    center_ne: FloatArray
-    radius_m: float
-    side: float
-    start_ne: FloatArray
-    start_ang_rad: float
-    apex_ang_rad: float
-    sweep_in_rad: float
-    sweep_out_rad: float
-    end_ne: FloatArray
-
-    def apex(self) -> tuple[FloatArray, FloatArray]:
-        """The node on the circle and the path's direction there."""
-        ang = self.apex_ang_rad
-        return (self.center_ne + self.radius_m * np.array([math.cos(ang), math.sin(ang)]),
-                self.side * np.array([-math.sin(ang), math.cos(ang)]))
-
-
-def _apex_corners(nodes_ne: FloatArray, leg_speed: FloatArray, s: RefineSettings) -> frozenset[int]:
-    """The waypoints to turn at by an apex turn (see the module docstring): those whose fillet
-    would be tighter than the bank limit's radius at ``min_turn_speed_fraction`` of the speed
-    coming in, and where an apex turn of at least that radius leaves the waypoints before and
-    after it outside its circle. Decided once, on the waypoints themselves, so that the corners
-    placed over the nodes and the path built on them agree."""
-    out = set()
-    for k in range(1, len(nodes_ne) - 1):
-        leg_in, leg_out = nodes_ne[k] - nodes_ne[k - 1], nodes_ne[k + 1] - nodes_ne[k]
-        len_in, len_out = float(np.linalg.norm(leg_in)), float(np.linalg.norm(leg_out))
-        d_in, d_out = leg_in / len_in, leg_out / len_out
-        f = _fillet(nodes_ne[k], d_in, d_out, len_in, len_out,
-                    s.turn_radius_m(float(max(leg_speed[k - 1], leg_speed[k]))), s)
-        least_m = s.limit_radius_m(s.min_turn_speed_fraction * float(leg_speed[k - 1]))
-        if f is None or f.radius_m >= least_m:
-            continue
-        turn = _apex_turn(nodes_ne[k - 1], nodes_ne[k], nodes_ne[k + 1], d_in, d_out,
-                          float(leg_speed[k - 1]), s)
-        if turn is not None and turn.radius_m >= least_m:
-            out.add(k)
-    return frozenset(out)
-
-
-def _apex_turn(from_ne: FloatArray, node_ne: FloatArray, next_ne: FloatArray, d_in: FloatArray,
-               d_out: FloatArray, speed_m_s: float, s: RefineSettings) -> _ApexTurn | None:
-    """The apex turn at a node between legs of directions ``d_in`` and ``d_out`` (see the module
-    docstring), from ``from_ne`` to ``next_ne``: of the design radius for ``speed_m_s``, or the
-    largest that leaves both points outside the circle; ``None`` when that is under
-    ``min_radius_m`` or the legs do not turn."""
-    delta = _turn_angle(d_in, d_out)
-    inward = d_out - d_in  # along the corner's bisector, into the turn
-    if abs(delta) < 1e-3 or float(np.linalg.norm(inward)) < 1e-9:
-        return None
-    u = inward / float(np.linalg.norm(inward))
-    r = min(s.turn_radius_m(speed_m_s), _APEX_FIT * _clear_radius_m(from_ne - node_ne, u),
-            _APEX_FIT * _clear_radius_m(next_ne - node_ne, u))
-    if r < s.min_radius_m:
-        return None
-    center = node_ne + r * u
-    side = 1.0 if delta >= 0.0 else -1.0  # N-E axes: a positive cross product turns right
-    d_from, d_next = float(np.linalg.norm(from_ne - center)), float(np.linalg.norm(next_ne - center))
-    ang_from = math.atan2(from_ne[1] - center[1], from_ne[0] - center[0])
-    ang_next = math.atan2(next_ne[1] - center[1], next_ne[0] - center[0])
-    # Tangent points: leaving towards a point is at phi - side acos(r / d); arriving from one is
-    # the same construction flown backwards (the other side).
-    ang_in = ang_from + side * math.acos(r / d_from)
-    ang_out = ang_next - side * math.acos(r / d_next)
-    ang_apex = math.atan2(node_ne[1] - center[1], node_ne[0] - center[0])
-
-    def sweep(a0: float, a1: float) -> float:
-        return side * ((side * (a1 - a0)) % (2.0 * math.pi))
-
-    def on_circle(ang: float) -> FloatArray:
-        return center + r * np.array([math.cos(ang), math.sin(ang)])
-
-    return _ApexTurn(center_ne=center, radius_m=r, side=side, start_ne=on_circle(ang_in),
-                     start_ang_rad=ang_in, apex_ang_rad=ang_apex, sweep_in_rad=sweep(ang_in, ang_apex),
-                     sweep_out_rad=sweep(ang_apex, ang_out), end_ne=on_circle(ang_out))
-
-
-def _corners_over_nodes(nodes_ne: FloatArray, leg_speed: FloatArray, s: RefineSettings,
-                        apex_at: frozenset[int]) -> FloatArray:
+def _corners_over_nodes(nodes_ne: FloatArray, leg_speed: FloatArray, s: RefineSettings) -> FloatArray:
     """The corners of the refined path: each waypoint between two legs moved out along its corner's
     bisector until the fillet's midpoint lies on the waypoint.
 
@@ -616,13 +476,10 @@ def _corners_over_nodes(nodes_ne: FloatArray, leg_speed: FloatArray, s: RefineSe
     that much shorter slows the reference below the plan's speed. Moving the corner out passes
     over every node on a path a little longer than the crude one. Each pass moves every corner by
     its fillet's miss; a fillet held to ``max_leg_fraction`` of its legs grows by less than half
-    of what its corner moves, so the passes converge. The corners ``apex_at`` (apex turns) stay on
-    their nodes: the turn passes over them."""
+    of what its corner moves, so the passes converge."""
     corners = nodes_ne.copy()
     for _ in range(_APEX_PASSES):
         for k in range(1, len(corners) - 1):
-            if k in apex_at:
-                continue
             leg_in, leg_out = corners[k] - corners[k - 1], corners[k + 1] - corners[k]
             len_in, len_out = float(np.linalg.norm(leg_in)), float(np.linalg.norm(leg_out))
             f = _fillet(corners[k], leg_in / len_in, leg_out / len_out, len_in, len_out,

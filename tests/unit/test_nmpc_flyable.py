@@ -77,89 +77,14 @@ def test_sharp_corners_pass_over_the_node_without_slowing_the_reference(turn_deg
 
 
 def test_fillets_shrink_on_short_legs_without_overlapping() -> None:
-    zigzag = [(0.0, 0.0, -100.0), (300.0, 0.0, -100.0), (300.0, 100.0, -100.0), (600.0, 100.0, -100.0)]
-    settings = RefineSettings(max_leg_fraction=0.45)
-    ref = refine_plan(legs_plan("u1", zigzag, 18.0).tokens, settings)
-    # Tangent length R tan(45 deg) held to 45 % of the 100 m leg (a little shorter with the
-    # corners moved out over the nodes): tighter than the design turn, not so tight that the
-    # UAV would have to slow by a fifth to fly it at the bank limit (it stays a fillet).
-    assert ref.radii_m[0] == pytest.approx(43.0, rel=0.05) and ref.radii_m[1] == pytest.approx(43.0, rel=0.05)
-    slowed_m_s = settings.min_turn_speed_fraction * 18.0
-    assert settings.limit_radius_m(slowed_m_s) < 43.0 < settings.turn_radius_m(18.0)
+    zigzag = [(0.0, 0.0, -100.0), (300.0, 0.0, -100.0), (300.0, 60.0, -100.0), (600.0, 60.0, -100.0)]
+    ref = refine_plan(legs_plan("u1", zigzag, 18.0).tokens, RefineSettings(max_leg_fraction=0.45))
+    # Tangent length R tan(45 deg) held to 45 % of the 60 m leg (a little longer with the corners
+    # moved out over the nodes).
+    assert ref.radii_m[0] == pytest.approx(27.0, rel=0.05) and ref.radii_m[1] == pytest.approx(27.0, rel=0.05)
     assert max(p.miss_m for p in ref.passages) < 0.5
     pos = ref.path_points(0.5)
-    assert np.max(cross_track_to_polyline_m(pos, np.array(zigzag))) < 0.5 * 43.0
-
-
-def test_a_u_turn_onto_a_short_leg_is_flown_round_a_design_turn_whose_top_is_the_node() -> None:
-    """The leg from the base to a holding point 210 m back, 165 deg off the way in (north): a
-    fillet would be 16 m (the NMPC flew that at 13 m/s and the bank limit). The reference turns
-    at the design radius and bank for the speed it comes in with, behind the base, passes over
-    the base on time at the top of the turn (nothing more than 2 m north of it: no swing into
-    the sectors past the base), and reaches the holding point later by the time the turn needs,
-    no faster than ``max_speed_fraction``."""
-    settings = RefineSettings()
-    holding = (-200.0, 60.0, -100.0)
-    leg_s = math.dist(holding, (0.0, 0.0, -100.0)) / 19.0
-    wps = [TimedWaypoint(pos_ned_m=(0.0, 0.0, -100.0), arrival_s=1000.0 / 19.0),
-           TimedWaypoint(pos_ned_m=holding, arrival_s=1000.0 / 19.0 + leg_s)]
-    ref = refine_waypoints((-1000.0, 0.0, -100.0), 0.0, wps, settings)
-    base, end = ref.passages
-    assert base.miss_m < 1e-6 and base.t_s == pytest.approx(wps[0].arrival_s)
-    speed_in = float(ref.speeds_m_s[0])
-    assert 19.0 <= speed_in < 20.0  # the way in round the turn is a little longer than the crude leg
-    # The turn is sized for the speed flown to 0.5 % (1 % in radius).
-    assert ref.radii_m[0] == pytest.approx(settings.turn_radius_m(speed_in), rel=0.02)
-    t = np.arange(0.0, end.t_s, 0.01)
-    bank_max = math.atan(float(np.max(_lateral_acc(ref, t)[2:-2])) / GRAVITY_M_S2)
-    assert bank_max <= settings.bank_rad + math.radians(1.0)
-    assert np.max(ref.path_points(0.5)[:, 0]) < 2.0
-    _, vel = ref.sample(np.arange(base.t_s + 0.5, end.t_s - 0.5, 0.5))
-    speed = np.hypot(vel[:, 0], vel[:, 1])
-    assert speed.min() > 18.5 and speed.max() <= settings.max_speed_fraction * 19.0 + 1e-6
-    assert end.miss_m < 1e-6 and end.t_s > wps[1].arrival_s + 2.0
-
-
-def test_an_apex_turn_shrinks_to_leave_a_near_holding_point_outside_it() -> None:
-    """The thesis mission's UAV 1 comes home from the west with its holding point 160 m back,
-    south-west of the base: inside a turn of the design radius behind the base. The turn is
-    shrunk to fit (to no less than the bank limit's radius at the speed flown) and still
-    passes over the base with nothing east of it."""
-    settings = RefineSettings()
-    base, holding = (-10.0, -10.0, -100.0), (-71.7, -143.8, -100.0)
-    t_base_s = 720.0 / 19.0
-    wps = [TimedWaypoint(pos_ned_m=base, arrival_s=t_base_s),
-           TimedWaypoint(pos_ned_m=holding, arrival_s=t_base_s + math.dist(base, holding) / 19.0)]
-    ref = refine_waypoints((-10.0, -730.0, -100.0), 0.0, wps, settings)
-    speed_in = float(ref.speeds_m_s[0])
-    assert settings.limit_radius_m(speed_in) <= ref.radii_m[0] < 0.9 * settings.turn_radius_m(speed_in)
-    assert ref.passages[0].miss_m < 1e-6 and ref.passages[0].t_s == pytest.approx(t_base_s)
-    assert np.max(ref.path_points(0.5)[:, 1]) < base[1] + 2.0
-    assert ref.passages[1].miss_m < 1e-6
-
-
-def test_an_apex_turn_too_tight_for_the_design_bank_still_passes_over_the_base() -> None:
-    """UAV 1's last legs in the four-moving-nodes mission: from its last node it turns for home,
-    comes in from the south-west at 19-20 m/s with its holding point 150 m back. The turn that
-    fits there is tighter than the design radius (the fillet far tighter still); it is still
-    flown as an apex turn, its corner on the base (a fillet whose corner was moved out along the
-    bisector once swung 100 m past the base, across the other UAV's way home): the path passes
-    over the base on time, with nothing more than 2 m past it."""
-    settings = RefineSettings()
-    node, base, holding = (-445.6, -1091.0, -100.0), (-9.0, -9.0, -100.0), (-104.4, -122.2, -100.0)
-    wps = [TimedWaypoint(pos_ned_m=node, arrival_s=75.0), TimedWaypoint(pos_ned_m=base, arrival_s=135.0),
-           TimedWaypoint(pos_ned_m=holding, arrival_s=142.6)]
-    ref = refine_waypoints((891.0, -445.1, -100.0), 0.0, wps, settings)
-    at_base = ref.passages[1]
-    assert at_base.miss_m < 1e-6 and at_base.t_s == pytest.approx(135.0)
-    speed_in = float(ref.speeds_m_s[1])
-    turn_m = ref.radii_m[1]
-    assert settings.limit_radius_m(settings.min_turn_speed_fraction * speed_in) <= turn_m
-    assert turn_m < settings.turn_radius_m(speed_in)
-    way_in = np.array(base[:2]) - np.array(node[:2])
-    way_in /= np.linalg.norm(way_in)
-    beyond_m = (ref.path_points(0.5)[:, :2] - np.array(base[:2])) @ way_in
-    assert np.max(beyond_m) < 2.0
+    assert np.max(cross_track_to_polyline_m(pos, np.array(zigzag))) < 0.5 * 27.0
 
 
 def test_a_long_hold_is_flown_as_loops_through_the_node() -> None:
