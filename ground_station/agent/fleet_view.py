@@ -60,10 +60,10 @@ class ReplanThresholds:
     collected this long after the plan's meeting with it (its UAV cut the corner and passed
     out of radio range, so the plan, which has it collected by then, no longer holds);
     ``home_gap_loss_s``: two UAVs flying on at their lags now would get home (to the base) less
-    than one planner step apart, that much closer than planned (the plan keeps the anti-
-    collision boxes apart at its steps only, and spaces the UAVs' homecomings by a step; a UAV
-    late by less than ``behind_s`` can close that gap and meet the other at the base). A
-    collected node is always an event.
+    than one planner step apart, and at least this much closer together than planned (the plan
+    keeps the anti-collision boxes apart at its steps only and spaces the UAVs' homecomings by
+    as little as a step, so a UAV late by less than ``behind_s`` can close that gap and meet
+    the other at the base). A collected node is always an event.
     A UAV behind its plan triggers a replan; the new plan replaces the current one if it keeps
     every route (retimed from where the UAVs are: the companions fly the plan's times) or is
     enough better (:func:`ground_station.agent.planner.worth_adopting`).
