@@ -29,9 +29,9 @@ and verifying download included); ``frames`` / ``bytes`` count what the ground s
 on the link. Their ``lower_bound_s`` is the pipelined best case of the chunk transfer: every
 chunk frame serialised back to back at the link rate, plus one mean one-way delay up, the
 last ACK's serialisation and one mean one-way delay down (``min_delay_bound_s`` with the
-minimum delays). Such a transfer is one or a few draws of the delay each way, so the median of
-two uploads may fall on either side of that expected time; the floor still holds. The standard protocol's rows
-for ``iridium_sbd`` are the comparison (it times out there).
+minimum delays). Such a transfer is one or a few draws of the delay each way, so the median
+of two uploads may fall on either side of that expected time; the floor still holds. The
+standard protocol's rows for ``iridium_sbd`` are the comparison (it times out there).
 
 A last ``relay_cpu`` row measures the emulator's own CPU share while it relays traffic
 offered at the RFD900 profile's full rate.
@@ -63,7 +63,7 @@ from ground_station.run.ports import free_udp_port
 from ground_station.uplink import MissionUplinkClient, RtoSettings, TransferReport, UplinkSettings
 from protocol.mavlink import open_udp_endpoint
 from protocol.mission import MissionItem
-from sim_bridge.link.params import profile
+from sim_bridge.link.params import LinkProfile, profile
 from sim_bridge.link.process import spawn_link_emulator
 
 RESULTS = Path(__file__).resolve().parent / "results" / "uplink.json"
@@ -105,15 +105,14 @@ def lower_bound_s(
     link = profile("ideal" if profile_name == LOOPBACK else profile_name)
     round_trip_s = link.up.delay_s + link.down.delay_s
     if not min_delay:
-        round_trip_s += _mean_jitter_s(profile_name)
+        round_trip_s += _mean_jitter_s(link)
     up_s = link.up.serialization_s(sizes["count"]) + items * link.up.serialization_s(sizes["item"])
     down_s = items * link.down.serialization_s(sizes["request"]) + link.down.serialization_s(sizes["ack"])
     return (items + 1) * round_trip_s + up_s + down_s
 
 
-def _mean_jitter_s(profile_name: str) -> float:
-    """The mean jitter a round trip adds: half of each direction's uniform jitter range."""
-    link = profile("ideal" if profile_name == LOOPBACK else profile_name)
+def _mean_jitter_s(link: LinkProfile) -> float:
+    """The mean jitter a round trip on ``link`` adds: half of each direction's uniform range."""
     return 0.5 * (link.up.jitter_s + link.down.jitter_s)
 
 
@@ -194,7 +193,7 @@ def compact_lower_bound_s(
     mean one-way delay down (with ``min_delay``, the minimum delays)."""
     link = profile("iridium_sbd")
     up_s = sum(link.up.serialization_s(size) for size in chunk_frame_bytes)
-    delays_s = link.up.delay_s + link.down.delay_s + (0.0 if min_delay else _mean_jitter_s("iridium_sbd"))
+    delays_s = link.up.delay_s + link.down.delay_s + (0.0 if min_delay else _mean_jitter_s(link))
     return up_s + link.down.serialization_s(ack_frame_bytes) + delays_s
 
 
