@@ -29,7 +29,6 @@ predicted battery is checked in the same units.
 from __future__ import annotations
 
 import bisect
-import itertools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -58,12 +57,8 @@ class ReplanThresholds:
     reserve (a UAV a little below the prediction that can still fly its plan keeps it: the next
     periodic replan sees its battery anyway); ``missed_s``: a node is still not
     collected this long after the plan's meeting with it (its UAV cut the corner and passed
-    out of radio range, so the plan, which has it collected by then, no longer holds);
-    ``home_gap_loss_s``: two UAVs flying on at their lags now would get home (to the base) less
-    than one planner step apart, and at least this much closer together than planned (the plan
-    keeps the anti-collision boxes apart at its steps only and spaces the UAVs' homecomings by
-    as little as a step, so a UAV late by less than ``behind_s`` can close that gap and meet
-    the other at the base). A collected node is always an event.
+    out of radio range, so the plan, which has it collected by then, no longer holds). A
+    collected node is always an event.
     A UAV behind its plan triggers a replan; the new plan replaces the current one if it keeps
     every route (retimed from where the UAVs are: the companions fly the plan's times) or is
     enough better (:func:`ground_station.agent.planner.worth_adopting`).
@@ -73,7 +68,6 @@ class ReplanThresholds:
     behind_s: float = 12.0
     battery_margin_01: float = 0.05
     missed_s: float = 15.0
-    home_gap_loss_s: float = 3.0
 
 
 class EventKind(StrEnum):
@@ -85,14 +79,13 @@ class EventKind(StrEnum):
     COLLECTED = "collected"
     LOST = "lost"
     MISSED = "missed"
-    HOME_CLASH = "home_clash"
 
 
 @dataclass(frozen=True, kw_only=True)
 class PlanEvent:
     kind: EventKind
     text: str
-    delay_s: float = 0.0  # BEHIND, HOME_CLASH: how far behind its plan the (latest) UAV is
+    delay_s: float = 0.0  # BEHIND: how far behind its plan the UAV is
 
 
 @dataclass(kw_only=True)
@@ -290,7 +283,6 @@ class FleetView:
         node); a UAV's position and battery are compared with the plan at the time of its own
         fix; a UAV is lost as of station time ``station_t_s`` (default ``t_s``)."""
         out: list[PlanEvent] = []
-        homes: dict[str, tuple[float, float]] = {}  # UAV still to get home -> (planned home s, lag s)
         lost = self.lost_uavs(t_s if station_t_s is None else station_t_s)
         for up in plan.uavs:
             u = self.uavs.get(up.uav_id)
@@ -330,7 +322,6 @@ class FleetView:
                 continue
             _, _, predicted_j = planned_at(up, fix_t_s)
             lag_s = behind_plan_s(up, fix_t_s, u.state.pos_ned_m)
-            homes[up.uav_id] = (up.finish_s, lag_s)
             if lag_s > thresholds.behind_s:
                 text = f"{up.uav_id} is {lag_s:.0f} s behind its plan"
                 out.append(PlanEvent(kind=EventKind.BEHIND, text=text, delay_s=lag_s))
@@ -342,26 +333,6 @@ class FleetView:
                 text = (f"{up.uav_id} battery {battery_j / 1e3:.1f} kJ below the planned "
                         f"{predicted_j / 1e3:.1f} kJ{drain}, short of its reserve by the plan's end")
                 out.append(PlanEvent(kind=EventKind.BATTERY, text=text))
-        return out + self._home_clashes(homes, thresholds)
-
-    def _home_clashes(self, homes: Mapping[str, tuple[float, float]],
-                      thresholds: ReplanThresholds) -> list[PlanEvent]:
-        """The pairs of UAVs that, each flying on at its lag now, would get home less than one
-        planner step apart, ``home_gap_loss_s`` or more closer than the plan has them (see
-        :class:`ReplanThresholds`). ``homes``: per UAV still to get home, its planned time home
-        and its lag."""
-        step_s = self._scenario.planner.dt_s
-        out = []
-        for (a, (home_a_s, lag_a_s)), (b, (home_b_s, lag_b_s)) in itertools.combinations(
-            sorted(homes.items()), 2
-        ):
-            planned_s = abs(home_a_s - home_b_s)
-            flown_s = abs(home_a_s + lag_a_s - home_b_s - lag_b_s)
-            if flown_s < step_s and planned_s - flown_s >= thresholds.home_gap_loss_s:
-                text = (f"{a} and {b} would be home {flown_s:.1f} s apart (planned {planned_s:.0f} s) "
-                        f"at their lags now")
-                late_s = max(lag_a_s, lag_b_s, 0.0)
-                out.append(PlanEvent(kind=EventKind.HOME_CLASH, text=text, delay_s=late_s))
         return out
 
     def _short_on(self, up: UavPlan, predicted_j: float, battery_j: float) -> bool:

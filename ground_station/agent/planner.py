@@ -52,12 +52,11 @@ PLAN_TIMELINE = "plan"
 BASE_DATA_TIMELINE = "base.data"
 NODES_TIMELINE = "nodes"
 PLAN_PREDICATE = "Plan"
-_FORCING = frozenset({EventKind.NODE_MOVED, EventKind.BATTERY, EventKind.MISSED, EventKind.HOME_CLASH})
+_FORCING = frozenset({EventKind.NODE_MOVED, EventKind.BATTERY, EventKind.MISSED})
 """Events after which the new plan replaces the current one whatever it costs: the current plan
-meets a node where it no longer is, spends energy the UAV no longer has, counts on a node its
-UAV has passed without collecting, or, flown at the UAVs' lags, brings two of them home to the
-base together. After the others (a UAV behind, a node collected) the current plan is still
-flyable, so a new one must be better."""
+meets a node where it no longer is, spends energy the UAV no longer has, or counts on a node
+its UAV has passed without collecting. After the others (a UAV behind, a node collected) the
+current plan is still flyable, so a new one must be better."""
 
 
 def mission_timeline(uav_id: str) -> str:

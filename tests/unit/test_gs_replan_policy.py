@@ -10,16 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from ground_station.agent.fleet_view import (
-    EventKind,
-    FleetView,
-    PlanEvent,
-    ReplanThresholds,
-    behind_plan_s,
-    planned_at,
-)
+from ground_station.agent.fleet_view import EventKind, FleetView, ReplanThresholds, behind_plan_s, planned_at
 from ground_station.agent.link import UavLink
-from ground_station.agent.planner import _FORCING, fleet_at_start, worth_adopting
+from ground_station.agent.planner import fleet_at_start, worth_adopting
 from ground_station.agent.telemetry import TelemetryReactor, state_timeline
 from ground_station.planning.fast import FastPlanner
 from ground_station.planning.problem import problem_from_scenario, with_fleet_state
@@ -266,34 +259,6 @@ def _fleet_on_plan(scenario: Scenario, plan: Plan, t_s: float, *, east_m: float)
         fix = _fix(up.uav_id, s.t_s, pos, s.vel_ned_m_s, up.battery_propulsion_j[k])
         fleet.observe_uav(fix, mode="GUIDED", mission_seq=1, mission_state=3)
     return fleet
-
-
-def test_uavs_whose_lags_would_bring_them_home_together_make_the_plan_stale(scenario: Scenario) -> None:
-    """The plan keeps the UAVs' anti-collision boxes apart at its 5 s steps and spaces their
-    homecomings (uav1 home at 165 s, uav2 at 195 s). At 100 s, uav1 28 s behind its plan would
-    reach the base 2 s before uav2: a HOME_CLASH, beside its BEHIND, and a forcing one (the plan
-    is replaced whatever the new one costs). 20 s behind (home 10 s apart), or both 28 s behind,
-    no clash."""
-    plan = _plan_for(scenario)
-    assert [(up.uav_id, up.finish_s) for up in plan.uavs] == [("uav1", 165.0), ("uav2", 195.0)]
-    in_force = {up.uav_id: True for up in plan.uavs}
-    t_fix_s = 100.0
-
-    def events(lags_s: dict[str, float]) -> list[PlanEvent]:
-        fleet = FleetView(scenario, capture_radius_m=50.0)
-        for up in plan.uavs:
-            pos, _, battery_j = planned_at(up, t_fix_s - lags_s[up.uav_id])
-            p = (float(pos[0]), float(pos[1]), float(pos[2]))
-            fleet.observe_uav(_fix(up.uav_id, t_fix_s, p, (0.0, 19.0, 0.0), battery_j),
-                              mode="GUIDED", mission_seq=1, mission_state=3)
-        return fleet.events(plan, t_fix_s, ReplanThresholds(), in_force)
-
-    clash = [e for e in events({"uav1": 28.0, "uav2": 0.0}) if e.kind is EventKind.HOME_CLASH]
-    assert len(clash) == 1 and clash[0].text.startswith("uav1 and uav2 would be home 2.0 s apart"), clash
-    assert clash[0].delay_s == pytest.approx(28.0, abs=1.0)
-    assert EventKind.HOME_CLASH in _FORCING
-    assert not [e for e in events({"uav1": 20.0, "uav2": 0.0}) if e.kind is EventKind.HOME_CLASH]
-    assert not [e for e in events({"uav1": 28.0, "uav2": 28.0}) if e.kind is EventKind.HOME_CLASH]
 
 
 def test_a_node_passed_without_collecting_it_makes_the_plan_stale(scenario: Scenario) -> None:
