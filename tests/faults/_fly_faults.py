@@ -1,6 +1,6 @@
 """Whole missions with a fault injected: ``ampe fly`` on the fault tests' short scenario.
 
-Scenario ``fault_mission.toml`` (two X-8s, three static 10 Mbit nodes 650-850 m from the base)
+Scenario ``fault_mission.toml`` (two X-8s, three static 10 Mbit nodes 850-1030 m from the base)
 flown by the real programs (``ampe-sim``, one ``ampe-link`` and one ``ampe-companion`` per UAV,
 the ground station) at :data:`REAL_TIME_FACTOR` x real time: slow enough that the simulator
 keeps up on a loaded two-core host, so the companions meet the nodes on time.

@@ -1,8 +1,8 @@
 """A vehicle lost for good mid-mission: the ground station replans its nodes to the others.
 
 ``ampe fly --lose-uav uav2@30`` on the fault scenario (see :mod:`tests.faults._fly_faults`):
-30 mission seconds in (the earliest runs read uav2's first node at about 25 s and its second
-past 45 s), uav2's link emulator and companion are killed, so the ground station hears nothing
+30 mission seconds in (uav2 reads its first node, n2, at about 30 s and its second past 50 s),
+uav2's link emulator and companion are killed, so the ground station hears nothing
 more of it and what its companion collected goes down with it. The station declares it lost
 after 30 s without a position fix and plans the rest of the mission for uav1. A node uav2 read
 just before the kill, whose custody report never got through, is learnt from the node itself:
