@@ -254,12 +254,6 @@ def _reactors(settings: CompanionSettings, scenario: Scenario, link: AutopilotLi
     telemetry = TelemetryFold(scenario.ltp, autopilot_sysid=settings.system_id)
     navigator = NavigatorReactor(link, telemetry, NavigatorSettings(thrust_trim_table=thrust_trim_table()))
     planner = PlanReactor(intake, plan_record)
-    mpc = MpcReactor(uav.id, controller_factory(scenario, uav.id, cache_dir=settings.codegen_cache_dir),
-                     MpcSettings(ticks_per_step=n, dt_s=scenario.companion.dt_s,
-                                 max_failures=settings.nmpc_max_failures,
-                                 recover_steps=settings.nmpc_recover_steps,
-                                 wind_ned_m_s=scenario.wind.steady_ned_m_s),
-                     flight_log_path=settings.flight_log)
     resources = ResourceReactor(ResourceSettings(
         propulsion_capacity_j=uav.battery_propulsion_j, reserve_01=uav.battery_reserve_01,
         propulsion_j_per_m=scenario.planner.propulsion_j_per_m, buffer_capacity_bits=uav.buffer_bits,
@@ -278,4 +272,11 @@ def _reactors(settings: CompanionSettings, scenario: Scenario, link: AutopilotLi
             base_pos_ned_m=scenario.base.pos_ned_m,
             peers=tuple(u.id for u in scenario.uavs if u.id != uav.id)),
             nodes, custody_record, ground.report)
+    mpc = MpcReactor(uav.id, controller_factory(scenario, uav.id, cache_dir=settings.codegen_cache_dir),
+                     MpcSettings(ticks_per_step=n, dt_s=scenario.companion.dt_s,
+                                 max_failures=settings.nmpc_max_failures,
+                                 recover_steps=settings.nmpc_recover_steps,
+                                 wind_ned_m_s=scenario.wind.steady_ned_m_s),
+                     flight_log_path=settings.flight_log,
+                     waypoint_served=None if data is None else data.has_taken_data_near)
     return Reactors(navigator=navigator, planner=planner, mpc=mpc, resources=resources, data=data)

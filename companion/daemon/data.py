@@ -111,6 +111,10 @@ class DataSettings:
     offer_retry_s: float = 1.0
     beacon_period_s: float = 2.0
     relay_gain_m: float = 100.0
+    served_radius_m: float = 50.0
+    """A plan's waypoint this close (horizontally) to a node with no data left for this UAV is
+    taken to be that node's (the planners put it at the node's predicted position, within
+    ``d_wp_m``, but a moving node's prediction can be tens of metres off)."""
 
 
 @dataclass(kw_only=True)
@@ -217,6 +221,20 @@ class DataReactor(Reactor):
         t0, p, v = fix
         dt = t_s - t0
         return (p[0] + v[0] * dt, p[1] + v[1] * dt, p[2] + v[2] * dt)
+
+    def has_taken_data_near(self, pos_ned_m: Vec3, t_s: float) -> bool:
+        """Whether a node within :attr:`DataSettings.served_radius_m` of ``pos_ned_m`` at ``t_s``
+        has no data left to collect: its message is in the buffer, was handed on, or another
+        UAV took it. A plan made before that happened still visits the node; see
+        :class:`~companion.daemon.mpc.MpcReactor`."""
+        settled = set(self.custody.settled_ids)
+        gone = {m.node_id for m in self.custody.held} | set(self._taken_earlier)
+        gone |= {node_id for node_id in self._nodes if message_name(node_id) in settled}
+        for node_id in gone:
+            at = self.node_pos(node_id, t_s)
+            if math.hypot(at[0] - pos_ned_m[0], at[1] - pos_ned_m[1]) <= self.settings.served_radius_m:
+                return True
+        return False
 
     def _in_range(self, where: Vec3) -> bool:
         return self._pos is not None and math.dist(self._pos, where) <= self.settings.r_con_m

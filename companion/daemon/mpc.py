@@ -15,6 +15,12 @@ One NMPC step every ``ticks_per_step`` agent ticks (the NMPC's ``dt_s``):
   not touched on the agent thread until it is collected (a step whose preparation has not
   come back is skipped, and counts as a failure).
 
+A new plan is tracked from the next step on. When ``waypoint_served`` says a waypoint still
+ahead is for a node whose data is already taken (the plan was made before its collection,
+which happened while the plan was on its way), the reference leaves that waypoint out and
+goes straight on to the next one: flown as it is, the plan would turn the UAV back to a node
+it has just passed.
+
 Health: a step fails when the solver raises or its watchdog replaced the answer. After
 ``max_failures`` failures in a row the reactor posts ``Release`` (the autopilot flies its
 mission in AUTO) and keeps solving in the background; after ``recover_steps`` good steps in
@@ -36,7 +42,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from companion.daemon.plan_model import tokens_to_uav_plan
+from companion.daemon.plan_model import tokens_to_uav_plan, without_waypoints
 from companion.daemon.timelines import (
     CONTROL,
     NAV,
@@ -128,12 +134,14 @@ class MpcReactor(Reactor):
     """See the module docstring. ``make_controller`` builds a fresh NMPC (again after an error)."""
 
     def __init__(self, uav_id: str, make_controller: Callable[[], Controller], settings: MpcSettings, *,
-                 name: str = "mpc", flight_log_path: Path | None = None) -> None:
+                 name: str = "mpc", flight_log_path: Path | None = None,
+                 waypoint_served: Callable[[Vec3, float], bool] | None = None) -> None:
         super().__init__(name, internal_timelines=(NAV,), external_timelines=(STATE, CONTROL, PLAN),
                          latency_ticks=settings.ticks_per_step, lookahead_ticks=settings.ticks_per_step)
         self.uav_id = uav_id
         self.settings = settings
         self._make_controller = make_controller
+        self._waypoint_served = waypoint_served  # (pos, arrival) -> its node's data is taken
         self._controller: Controller | None = make_controller()
         self._state: VehicleState | None = None
         self._incoming: dict[int, dict[int, Token]] = {}  # plan id -> index -> goal
@@ -232,7 +240,7 @@ class MpcReactor(Reactor):
                 self._reference_dirty = True
             ctl = self._controller
             if self._reference_dirty:
-                ctl.set_reference(self.uav_plan(), t_s, state)
+                ctl.set_reference(self.reference_plan(t_s), t_s, state)
                 self._reference_dirty = False
                 # Where the refined path starts (an NMPC that refines reports it): for the status.
                 entry = getattr(ctl, "last_entry", None)
@@ -317,6 +325,25 @@ class MpcReactor(Reactor):
                              end_s=tk.end.latest_s, from_ned_m=vec3(tk.params["from_ned_m"]),
                              to_ned_m=vec3(tk.params["to_ned_m"])) for tk in self._tokens)
         return tokens_to_uav_plan(self.uav_id, nav)
+
+    @property
+    def reference(self) -> Reference | None:
+        """The timed reference the NMPC tracks (``None`` before it has one)."""
+        return None if self._controller is None else self._controller.reference
+
+    def reference_plan(self, t_s: float) -> UavPlan:
+        """:meth:`uav_plan` from ``t_s`` on, less the waypoints ahead whose node's data is
+        already taken (see the module docstring)."""
+        plan = self.uav_plan()
+        served = self._waypoint_served
+        if served is None:
+            return plan
+        kept = without_waypoints(plan.tokens, lambda pos, at_s: at_s > t_s and served(pos, at_s))
+        if len(kept) == len(plan.tokens):
+            return plan
+        _log.info("plan %s: %d waypoint(s) ahead left out, their nodes' data already taken",
+                  self._plan_id, (len(plan.tokens) - len(kept)) // 2)
+        return tokens_to_uav_plan(self.uav_id, kept)
 
     def _current_index(self, t_s: float) -> int:
         for k, tk in enumerate(self._tokens):

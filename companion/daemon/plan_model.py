@@ -10,8 +10,9 @@ the first leg's start. It is persisted as JSON so a restarted daemon resumes the
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 from pydantic import TypeAdapter
@@ -76,6 +77,36 @@ class TimedPlan:
             total += float(np.linalg.norm(there - here))
             here = there
         return total
+
+
+def without_waypoints(tokens: Sequence[NavToken],
+                      skip: Callable[[Vec3, float], bool]) -> tuple[NavToken, ...]:
+    """``tokens`` (``Going`` to each waypoint, then ``At`` it) without the waypoints for which
+    ``skip(pos_ned_m, arrival_s)`` holds: the leg to such a waypoint and the hold there are
+    left out, and the next leg starts where and when the left-out one did, so the path goes
+    straight on to the waypoint after it, at its planned time. The last waypoint is always
+    kept: the plan ends there."""
+    ordered = sorted(tokens, key=lambda tk: (tk.start_s, tk.predicate != Predicate.GOING))
+    goings = [tk for tk in ordered if tk.predicate == Predicate.GOING]
+    legs: list[NavToken] = []
+    gone: list[tuple[Vec3, float]] = []  # the left-out waypoints and their arrival times
+    carried: NavToken | None = None  # the leg to the last left-out waypoint
+    for k, tk in enumerate(goings):
+        if carried is not None:
+            tk = replace(tk, start_s=carried.start_s, from_ned_m=carried.from_ned_m)
+            carried = None
+        if k != len(goings) - 1 and skip(tk.to_ned_m, tk.end_s):
+            gone.append((tk.to_ned_m, tk.end_s))
+            carried = tk
+            continue
+        legs.append(tk)
+    # A hold starts at its waypoint's arrival: the holds at the left-out waypoints go too.
+    def left_out(hold: NavToken) -> bool:
+        return any(math.dist(hold.from_ned_m, pos) < 1.0 and abs(hold.start_s - t_s) < 1e-6
+                   for pos, t_s in gone)
+
+    holds = [tk for tk in ordered if tk.predicate != Predicate.GOING and not left_out(tk)]
+    return tuple(sorted((*legs, *holds), key=lambda tk: (tk.start_s, tk.predicate != Predicate.GOING)))
 
 
 def tokens_to_uav_plan(uav_id: str, tokens: tuple[NavToken, ...]) -> UavPlan:

@@ -179,12 +179,13 @@ def guidance(tmp_path: Path) -> NmpcController:
 
 
 def flight_agent(autopilot: FakeAutopilot, make_controller: Any, clock: ManualClock,
-                 flight_log: Path | None = None) -> tuple[Agent, NavigatorReactor, MpcReactor]:
+                 flight_log: Path | None = None, *, plan: TimedPlan | None = None,
+                 waypoint_served: Any = None) -> tuple[Agent, NavigatorReactor, MpcReactor]:
     link = AutopilotLink(autopilot, system_id=1)
     nav = NavigatorReactor(link, TelemetryFold(LTP, autopilot_sysid=1))
     mpc = MpcReactor("uav1", make_controller, MpcSettings(ticks_per_step=TICKS, dt_s=DT_S, max_failures=3),
-                     flight_log_path=flight_log)
-    planner = PlanReactor(FixedIntake(straight_plan()), None)
+                     flight_log_path=flight_log, waypoint_served=waypoint_served)
+    planner = PlanReactor(FixedIntake(plan or straight_plan()), None)
     agent = Agent("uav1", clock, period_s=PERIOD_S, reactors=[nav, planner, mpc], start_s=0.0,
                   deliberation_wait_s=None)
     return agent, nav, mpc
@@ -227,6 +228,46 @@ def test_plan_goals_give_nmpc_setpoints_at_the_nmpc_rate_and_attitude_targets_ev
     applied = agent.timeline(CONTROL).current
     assert applied is not None and applied.predicate == P_CONTROL
     assert applied.params["mode"] == PlaneMode.GUIDED
+
+
+def dog_leg_plan() -> TimedPlan:
+    """North at about 19 m/s, via a waypoint 300 m east of the straight line (item 1) at 50 s."""
+    return TimedPlan(plan_id=4, mission_crc32=0x1234, item_count=3, start_s=0.0,
+                     start_pos_ned_m=(0.0, 0.0, -100.0),
+                     waypoints=(PlanWaypoint(seq=1, pos_ned_m=(900.0, 300.0, -100.0), arrival_s=50.0,
+                                             hold_s=4.0),
+                                PlanWaypoint(seq=2, pos_ned_m=(1800.0, 0.0, -100.0), arrival_s=100.0)))
+
+
+@pytest.mark.parametrize("served", [False, True])
+def test_a_waypoint_whose_node_data_is_taken_is_not_flown(tmp_path: Path, served: bool) -> None:
+    """A plan that still visits a node whose data the UAV has taken (it was made before the
+    collection): the NMPC's reference leaves that waypoint and its hold out and goes straight
+    to the next waypoint, at its planned time; the last waypoint is flown even when it, too, is
+    said to be served. Without the collection the reference passes the waypoint."""
+    clock = ManualClock()
+    autopilot = FakeAutopilot(mode=PlaneMode.AUTO)
+    asked: list[tuple[float, float]] = []
+
+    def waypoint_served(pos_ned_m: tuple[float, float, float], arrival_s: float) -> bool:
+        asked.append((pos_ned_m[1], arrival_s))
+        return served
+
+    agent, _nav, mpc = flight_agent(autopilot, lambda: guidance(tmp_path), clock, plan=dog_leg_plan(),
+                                    waypoint_served=waypoint_served)
+    with agent:
+        fly(agent, autopilot, clock, 4 * TICKS)
+        reference = mpc.reference
+        assert reference is not None
+        pos, _vel = reference.sample(np.array([50.0]))
+    assert asked == [(300.0, 50.0)]  # the last waypoint is not even asked about
+    legs = [tk for tk in mpc.reference_plan(1.0).tokens if tk.predicate.value == "Going"]
+    if served:
+        assert [(tk.start_s, tk.end_s, tk.to_ned_m) for tk in legs] == [(0.0, 100.0, (1800.0, 0.0, -100.0))]
+        assert abs(pos[0, 1]) < 1.0 and abs(pos[0, 0] - 900.0) < 1.0  # halfway along the straight line
+    else:
+        assert [tk.end_s for tk in legs] == [50.0, 100.0]
+        assert abs(pos[0, 1] - 300.0) < 1.0  # over the waypoint
 
 
 def test_the_flight_log_has_a_row_per_nmpc_step_with_the_inputs_applied_within_their_bounds(
@@ -533,6 +574,27 @@ def test_a_node_another_uav_emptied_is_reported_to_the_ground_once_and_polled_no
     assert len(polls) == 1 and data.custody.held == ()
     (told,) = [r for r in reports if r.event == CustodyEvent.TAKEN_EARLIER]
     assert (told.holder_system_id, told.time_ms, told.message_id) == (7, 42_000, data_message_id("msg-n1"))
+
+
+def test_the_data_reactor_knows_the_nodes_it_has_taken_data_from(tmp_path: Path) -> None:
+    """After n1's message is in the buffer, a waypoint within the served radius (50 m) of n1 is
+    served and one 80 m from it, or at n2, is not; a node another UAV emptied is served too."""
+    bus = InMemoryBus()
+    Station(bus, "n1", (1000.0, 0.0, -100.0))
+    n2 = Station(bus, "n2", (2000.0, 0.0, -100.0))
+    n2.node_index, n2.taken_by = 1, 7
+    agent, mover, data = data_agent(bus, tmp_path, 100.0e6, [])
+    with agent:
+        assert not data.has_taken_data_near((1000.0, 0.0, -100.0), 1.0)
+        mover.pos_ned_m = (1000.0, 0.0, -100.0)
+        run_ticks(agent, 3)
+        assert [m.message_id for m in data.custody.held] == ["msg-n1"]
+        assert not data.has_taken_data_near((2000.0, 0.0, -100.0), 1.0)
+        mover.pos_ned_m = (1900.0, 0.0, -100.0)  # n2 answers: another UAV took its message
+        run_ticks(agent, 3)
+    assert data.has_taken_data_near((1030.0, 30.0, -100.0), 1.0)
+    assert not data.has_taken_data_near((1080.0, 0.0, -100.0), 1.0)
+    assert data.has_taken_data_near((2000.0, 20.0, -120.0), 1.0)
 
 
 def test_plan_record_round_trip_and_frames_out_of_range_are_ignored(tmp_path: Path) -> None:
