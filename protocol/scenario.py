@@ -246,11 +246,10 @@ class Uav(_Model):
 
     ``drain_factor`` is simulator truth (energy drawn x this); planners assume 1.
     ``companion_tuning`` selects the companion controller's weights: ``"nominal"``, or
-    ``"poor"`` (thesis 8.3): position/path-tracking weights lowered and input-rate weights
-    raised by an order of magnitude, meant to make the UAV turn late and fall behind its
-    plan for the replanning loop to repair (in the SITL it still tracks its refined
-    reference within a few seconds). The companion defines the exact factors; the scenario
-    only names the intent.
+    ``"poor"`` (thesis 8.3): a controller tuned to perform poorly, so that the UAV overshoots
+    its turns and falls behind its plan for the replanning loop to repair. The companion
+    defines the tuning (:mod:`companion.daemon.nmpc_setup`); the scenario only names the
+    intent.
     """
 
     id: Id

@@ -13,10 +13,13 @@ steps until the UAVs are home; after that each UAV circles its own holding point
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from protocol.flight_log import read_flight_log
 from tests.integration._helpers.fly import REPO, assert_thesis_run_ok, fly_summary
 
 pytestmark = [pytest.mark.sitl, pytest.mark.timeout(200)]
@@ -44,14 +47,32 @@ def test_static_mission_with_each_planner(method: str, tmp_path: Path) -> None:
     assert_thesis_run_ok(summary)
 
 
-def test_poorly_tuned_mpc_mission_completes(tmp_path: Path) -> None:
-    """Thesis 8.3: UAV 2 flies the thesis NMPC badly tuned. The thesis needed a replan to hand the
-    delayed UAV's node to the other; here UAV 2 still tracks its reference within a few seconds
-    (a UAV that falls behind is re-timed from where it is), so no node changes UAV, and the
-    mission must complete with the thesis criteria and UAV 2's NMPC healthy throughout."""
-    summary = fly_summary(SCENARIOS / "thesis_poor_mpc.toml", tmp_path / "run", timeout_s=180)
+def test_a_poorly_tuned_uav_overshoots_falls_behind_and_is_replanned(tmp_path: Path) -> None:
+    """Thesis 8.3: UAV 2 flies the thesis NMPC tuned to perform poorly. As in the thesis' figure
+    8.13 it overshoots its turns, by hundreds of metres, and falls behind its plan; the ground
+    station sees it behind and replans from where it is, a plan that finishes later to
+    accommodate the delay (figure 8.14). The thesis' replan also handed UAV 2's upper node to
+    UAV 1; here no hand-off pays (see ``scenarios/thesis_poor_mpc.toml``). The mission must
+    complete with the thesis criteria, and UAV 2's NMPC, however poor, stays healthy."""
+    out = tmp_path / "run"
+    summary = fly_summary(SCENARIOS / "thesis_poor_mpc.toml", out, timeout_s=180)
     assert_thesis_run_ok(summary)
+    error_m = {u: _tracking_error_m(out / "companions" / f"{u}.flight.jsonl") for u in ("uav1", "uav2")}
+    spread = {u: (float(np.median(e)), float(np.max(e))) for u, e in error_m.items()}
+    assert spread["uav2"][1] > 150.0 and spread["uav2"][0] > 10.0 * max(spread["uav1"][0], 0.5), spread
+    adopted = [r for r in summary["replans"] if r["adopted"]]
+    first_finish_s = adopted[0]["started_s"] + adopted[0]["makespan_s"]
+    behind = [r for r in adopted if re.search(r"\buav2 is \d+ s behind its plan", r["reason"])]
+    why = [(r["started_s"], r["reason"], r["makespan_s"]) for r in adopted]
+    assert behind and behind[0]["started_s"] + behind[0]["makespan_s"] > first_finish_s, why
     assert summary["companions"]["uav2"]["status"]["nmpc_healthy"]
+
+
+def _tracking_error_m(flight_log: Path) -> np.ndarray:
+    """The NMPC's distance to its reference at each step of a companion's flight log."""
+    log = read_flight_log(flight_log)
+    names = [c.name for c in log.states]
+    return log.state_values[:, names.index("tracking_error_m")]
 
 
 def test_battery_drain_moves_nodes_to_the_other_uav(tmp_path: Path) -> None:
