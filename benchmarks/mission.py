@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from protocol.flight_log import Channel, FlightLog, read_flight_log
+from protocol.flight_log import read_flight_log
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 RESULTS = REPO_ROOT / "benchmarks" / "results" / "mission.json"
@@ -88,10 +88,10 @@ def _nmpc_columns(summary: dict[str, Any]) -> dict[str, Any]:
     feedback = np.concatenate([log.feedback_ms for log in logs])
     step = np.concatenate([log.feedback_ms + np.nan_to_num(log.prepare_ms) for log in logs])
     step_p99_ms = float(np.percentile(step, 99))
-    least_airspeed_m_s = min(float(np.nanmin(_state(log, "airspeed_m_s")[1])) for log in logs)
+    least_airspeed_m_s = min(float(np.nanmin(log.state("airspeed_m_s")[1])) for log in logs)
     at_limit_s = 0.0
     for log in logs:
-        roll, values = _state(log, "roll_rad")
+        roll, values = log.state("roll_rad")
         if roll.hi is not None:
             at_limit_s += float(np.count_nonzero(np.abs(values) >= roll.hi - np.deg2rad(2.0))) * log.dt_s
     return {
@@ -101,12 +101,6 @@ def _nmpc_columns(summary: dict[str, Any]) -> dict[str, Any]:
         "nmpc_min_airspeed_m_s": round(least_airspeed_m_s, 1),
         "nmpc_at_roll_limit_s": round(at_limit_s, 1),
     }
-
-
-def _state(log: FlightLog, name: str) -> tuple[Channel, np.ndarray]:
-    """A logged state's channel and its values over the steps."""
-    k = [c.name for c in log.states].index(name)
-    return log.states[k], log.state_values[:, k]
 
 
 def _safety_columns(safety: dict[str, Any]) -> dict[str, Any]:

@@ -102,13 +102,18 @@ def lower_bound_s(
     """(items + 1) mean round trips + serialisation of every frame of the upload: what an
     ideal client needs on average over the emulated link. With ``min_delay`` the round trips
     are at the minimum delays (every jitter draw zero)."""
-    link = profile("ideal" if profile_name == LOOPBACK else profile_name)
+    link = _link(profile_name)
     round_trip_s = link.up.delay_s + link.down.delay_s
     if not min_delay:
         round_trip_s += _mean_jitter_s(link)
     up_s = link.up.serialization_s(sizes["count"]) + items * link.up.serialization_s(sizes["item"])
     down_s = items * link.down.serialization_s(sizes["request"]) + link.down.serialization_s(sizes["ack"])
     return (items + 1) * round_trip_s + up_s + down_s
+
+
+def _link(profile_name: str) -> LinkProfile:
+    """The emulator profile a row is measured on (the loopback rows: the ideal link)."""
+    return profile("ideal" if profile_name == LOOPBACK else profile_name)
 
 
 def _mean_jitter_s(link: LinkProfile) -> float:
@@ -123,7 +128,7 @@ def _ratio(time_s: float | None, bound_s: float | None) -> float | None:
 
 def _settings(profile_name: str) -> UplinkSettings:
     # The link's nominal round trip seeds the estimator; the client measures from there.
-    link = profile("ideal" if profile_name == LOOPBACK else profile_name)
+    link = _link(profile_name)
     nominal_rtt_s = link.up.delay_s + link.down.delay_s + link.up.jitter_s + link.down.jitter_s
     if profile_name == "iridium_sbd":  # one honest attempt: it is here to show what happens
         return UplinkSettings(rto=RtoSettings(initial_rtt_s=nominal_rtt_s), max_retries=2, max_restarts=0)

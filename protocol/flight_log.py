@@ -58,6 +58,11 @@ class FlightLog:
     feedback_ms: FloatArray  # (steps,)
     prepare_ms: FloatArray  # (steps,); NaN before the first preparation was measured
 
+    def state(self, name: str) -> tuple[Channel, FloatArray]:
+        """The logged state ``name``'s channel and its values over the steps."""
+        k = [c.name for c in self.states].index(name)
+        return self.states[k], self.state_values[:, k]
+
 
 class FlightLogWriter:
     """Appends steps to a flight log; each line is flushed, so a killed companion loses none."""

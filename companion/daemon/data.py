@@ -227,14 +227,18 @@ class DataReactor(Reactor):
         has no data left to collect: its message is in the buffer, was handed on, or another
         UAV took it. A plan made before that happened still visits the node; see
         :class:`~companion.daemon.mpc.MpcReactor`."""
-        settled = set(self.custody.settled_ids)
-        gone = {m.node_id for m in self.custody.held} | set(self._taken_earlier)
-        gone |= {node_id for node_id in self._nodes if message_name(node_id) in settled}
-        for node_id in gone:
+        for node_id in self._nodes_without_data():
             at = self.node_pos(node_id, t_s)
             if math.hypot(at[0] - pos_ned_m[0], at[1] - pos_ned_m[1]) <= self.settings.served_radius_m:
                 return True
         return False
+
+    def _nodes_without_data(self) -> set[str]:
+        """The nodes with nothing left to collect: their message is held or was handed on here,
+        or another UAV took it."""
+        known = {m.message_id for m in self.custody.held} | set(self.custody.settled_ids)
+        return {node_id for node_id in self._nodes
+                if message_name(node_id) in known or node_id in self._taken_earlier}
 
     def _in_range(self, where: Vec3) -> bool:
         return self._pos is not None and math.dist(self._pos, where) <= self.settings.r_con_m
@@ -340,10 +344,9 @@ class DataReactor(Reactor):
                      msg.time_ms / 1000.0, holder_system_id=int(msg.holder_system_id))
 
     def _poll_nodes(self, t_s: float) -> None:
-        known = {m.message_id for m in self.custody.held} | set(self.custody.settled_ids)
+        emptied = self._nodes_without_data()
         for node_id in self._nodes:
-            if (message_name(node_id) in known or node_id in self._taken_earlier
-                    or t_s < self._next_poll_s.get(node_id, -math.inf)):
+            if node_id in emptied or t_s < self._next_poll_s.get(node_id, -math.inf):
                 continue
             if self._in_range(self.node_pos(node_id, t_s)):
                 self._next_poll_s[node_id] = t_s + self.settings.poll_period_s

@@ -321,10 +321,12 @@ class MpcReactor(Reactor):
 
     def uav_plan(self) -> UavPlan:
         """The current plan's tokens as the NMPC's timed path."""
-        nav = tuple(NavToken(predicate=Predicate(tk.predicate), start_s=tk.start.earliest_s,
-                             end_s=tk.end.latest_s, from_ned_m=vec3(tk.params["from_ned_m"]),
-                             to_ned_m=vec3(tk.params["to_ned_m"])) for tk in self._tokens)
-        return tokens_to_uav_plan(self.uav_id, nav)
+        return tokens_to_uav_plan(self.uav_id, self._nav_tokens())
+
+    def _nav_tokens(self) -> tuple[NavToken, ...]:
+        return tuple(NavToken(predicate=Predicate(tk.predicate), start_s=tk.start.earliest_s,
+                              end_s=tk.end.latest_s, from_ned_m=vec3(tk.params["from_ned_m"]),
+                              to_ned_m=vec3(tk.params["to_ned_m"])) for tk in self._tokens)
 
     @property
     def reference(self) -> Reference | None:
@@ -334,16 +336,15 @@ class MpcReactor(Reactor):
     def reference_plan(self, t_s: float) -> UavPlan:
         """:meth:`uav_plan` from ``t_s`` on, less the waypoints ahead whose node's data is
         already taken (see the module docstring)."""
-        plan = self.uav_plan()
+        nav = self._nav_tokens()
         served = self._waypoint_served
-        if served is None:
-            return plan
-        kept = without_waypoints(plan.tokens, lambda pos, at_s: at_s > t_s and served(pos, at_s))
-        if len(kept) == len(plan.tokens):
-            return plan
-        _log.info("plan %s: %d waypoint(s) ahead left out, their nodes' data already taken",
-                  self._plan_id, (len(plan.tokens) - len(kept)) // 2)
-        return tokens_to_uav_plan(self.uav_id, kept)
+        if served is not None:
+            kept = without_waypoints(nav, lambda pos, at_s: at_s > t_s and served(pos, at_s))
+            if len(kept) < len(nav):
+                _log.info("plan %s: %d waypoint(s) ahead left out, their nodes' data already taken",
+                          self._plan_id, (len(nav) - len(kept)) // 2)
+            nav = kept
+        return tokens_to_uav_plan(self.uav_id, nav)
 
     def _current_index(self, t_s: float) -> int:
         for k, tk in enumerate(self._tokens):

@@ -79,6 +79,12 @@ class TimedPlan:
         return total
 
 
+def _timeline_order(tk: NavToken) -> tuple[float, bool]:
+    """Tokens by start time; at one instant the leg before the hold (a zero-length hold and the
+    next leg start together)."""
+    return (tk.start_s, tk.predicate != Predicate.GOING)
+
+
 def without_waypoints(tokens: Sequence[NavToken],
                       skip: Callable[[Vec3, float], bool]) -> tuple[NavToken, ...]:
     """``tokens`` (``Going`` to each waypoint, then ``At`` it) without the waypoints for which
@@ -86,7 +92,7 @@ def without_waypoints(tokens: Sequence[NavToken],
     left out, and the next leg starts where and when the left-out one did, so the path goes
     straight on to the waypoint after it, at its planned time. The last waypoint is always
     kept: the plan ends there."""
-    ordered = sorted(tokens, key=lambda tk: (tk.start_s, tk.predicate != Predicate.GOING))
+    ordered = sorted(tokens, key=_timeline_order)
     goings = [tk for tk in ordered if tk.predicate == Predicate.GOING]
     legs: list[NavToken] = []
     gone: list[tuple[Vec3, float]] = []  # the left-out waypoints and their arrival times
@@ -106,7 +112,7 @@ def without_waypoints(tokens: Sequence[NavToken],
                    for pos, t_s in gone)
 
     holds = [tk for tk in ordered if tk.predicate != Predicate.GOING and not left_out(tk)]
-    return tuple(sorted((*legs, *holds), key=lambda tk: (tk.start_s, tk.predicate != Predicate.GOING)))
+    return tuple(sorted((*legs, *holds), key=_timeline_order))
 
 
 def tokens_to_uav_plan(uav_id: str, tokens: tuple[NavToken, ...]) -> UavPlan:
@@ -115,7 +121,7 @@ def tokens_to_uav_plan(uav_id: str, tokens: tuple[NavToken, ...]) -> UavPlan:
     Samples sit at every token boundary; the velocity at a boundary is the mean of the legs
     on either side (zero across an ``At`` hold), so the interpolated path is continuous.
     """
-    ordered = sorted(tokens, key=lambda tk: (tk.start_s, tk.predicate != Predicate.GOING))
+    ordered = sorted(tokens, key=_timeline_order)
     legs: list[tuple[float, float, np.ndarray, np.ndarray]] = []
     for tk in ordered:
         dt = tk.end_s - tk.start_s

@@ -57,7 +57,8 @@ def test_a_poorly_tuned_uav_overshoots_falls_behind_and_is_replanned(tmp_path: P
     out = tmp_path / "run"
     summary = fly_summary(SCENARIOS / "thesis_poor_mpc.toml", out, timeout_s=180)
     assert_thesis_run_ok(summary)
-    error_m = {u: _tracking_error_m(out / "companions" / f"{u}.flight.jsonl") for u in ("uav1", "uav2")}
+    error_m = {u: read_flight_log(out / "companions" / f"{u}.flight.jsonl").state("tracking_error_m")[1]
+               for u in ("uav1", "uav2")}
     spread = {u: (float(np.median(e)), float(np.max(e))) for u, e in error_m.items()}
     assert spread["uav2"][1] > 150.0 and spread["uav2"][0] > 10.0 * max(spread["uav1"][0], 0.5), spread
     adopted = [r for r in summary["replans"] if r["adopted"]]
@@ -66,13 +67,6 @@ def test_a_poorly_tuned_uav_overshoots_falls_behind_and_is_replanned(tmp_path: P
     why = [(r["started_s"], r["reason"], r["makespan_s"]) for r in adopted]
     assert behind and behind[0]["started_s"] + behind[0]["makespan_s"] > first_finish_s, why
     assert summary["companions"]["uav2"]["status"]["nmpc_healthy"]
-
-
-def _tracking_error_m(flight_log: Path) -> np.ndarray:
-    """The NMPC's distance to its reference at each step of a companion's flight log."""
-    log = read_flight_log(flight_log)
-    names = [c.name for c in log.states]
-    return log.state_values[:, names.index("tracking_error_m")]
 
 
 def test_battery_drain_moves_nodes_to_the_other_uav(tmp_path: Path) -> None:
