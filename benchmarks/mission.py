@@ -13,8 +13,8 @@ hard the NMPC flew: the least airspeed it fed back on and the seconds spent with
 its roll limit.
 
 Every case flies on the lock-step clock (``ampe fly``'s default; ``clock_pace_01`` is how far
-the clock kept the 10x pace); the static mission flies once more on the wall clock
-(``--clock wall``, each process pacing itself) as the baseline of the same run, and
+the clock kept its 20x ceiling); the static mission flies once more on the wall clock
+(``--clock wall``, each process pacing itself at 10x) as the baseline of the same run, and
 ``wall_vs_baseline`` is each row's wall time over that baseline's.
 
 Target (issue): the 3.5-minute thesis mission flies in <= 30 s of wall time on a 2-core machine.

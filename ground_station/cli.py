@@ -56,13 +56,14 @@ def fly(
         Path | None, typer.Option("--out", help="run folder (default runs/<scenario>-<UTC time>)")
     ] = None,
     real_time_factor: Annotated[
-        float,
+        float | None,
         typer.Option(
             "--real-time-factor",
-            help="mission seconds per wall second (the lock-step clock's pace; on the wall clock the "
-            "links are rescaled to stay honest)",
+            help="mission seconds per wall second (default 20 on the lock-step clock, its ceiling: a "
+            "machine too slow for it slows the clock; 10 on the wall clock, which every process must "
+            "keep; there the links are rescaled to stay honest)",
         ),
-    ] = 10.0,
+    ] = None,
     clock: Annotated[
         str,
         typer.Option(
@@ -89,7 +90,14 @@ def fly(
     ] = None,
 ) -> None:
     """Fly a whole mission in SITL: simulator, link emulators and the ground-station agent."""
-    from ground_station.run.fly import FaultSettings, FlyError, FlySettings, default_run_dir, parse_lose_uav
+    from ground_station.run.fly import (
+        FaultSettings,
+        FlyError,
+        FlySettings,
+        default_real_time_factor,
+        default_run_dir,
+        parse_lose_uav,
+    )
     from ground_station.run.fly import fly as fly_mission
     from ground_station.run.progress import LiveProgress, progress_table
     from ground_station.run.report import write_run_folder
@@ -98,11 +106,12 @@ def fly(
     console = Console()
     live = None if quiet else LiveProgress(console)
     try:
+        rtf = default_real_time_factor(clock) if real_time_factor is None else real_time_factor
         run = fly_mission(
             scenario,
             FlySettings(
                 out_dir=run_dir,
-                real_time_factor=real_time_factor,
+                real_time_factor=rtf,
                 clock=clock,
                 until_s=until_s,
                 faults=FaultSettings(

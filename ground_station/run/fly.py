@@ -120,6 +120,15 @@ than the station needs to wait for its planner (its budget is far less)."""
 CLOCK_STOP_EXIT_S = 10.0
 """Wall seconds the lock-step participants get to end on the clock's stop before the SIGTERM."""
 CLOCKS = ("lockstep", "wall")
+DEFAULT_REAL_TIME_FACTOR = {"lockstep": 20.0, "wall": 10.0}
+"""Per clock, the real-time factor of a run that names none. On the lock-step clock the factor is
+a ceiling and the run goes as fast as the machine allows (a two-core host keeps 9-12x of it
+with the thesis missions); on the wall clock every process must keep it, and 10x is what the
+static mission was measured to keep there (it flies 216-222 s of mission against 211 s on the
+lock-step clock, the planner's wall time counting ten times over)."""
+PLANNER_BUDGET_MAX_RTF = 10.0
+"""On the lock-step clock the planner's wall budget is that of a run at this factor when the
+clock is faster (see :func:`agent_settings_for`)."""
 COMPANION_SETPOINT_RATE_HZ = 20.0
 """The companions' agent tick and setpoint rate, in mission time: the lowest they accept. At a
 real-time factor of 10 that is still 200 ticks per wall second each; at their 40 Hz default two
@@ -146,7 +155,7 @@ class FlySettings:
     """Options of ``ampe fly``."""
 
     out_dir: Path
-    real_time_factor: float = 10.0
+    real_time_factor: float = DEFAULT_REAL_TIME_FACTOR["lockstep"]  # the clock's default
     clock: str = "lockstep"  # one of CLOCKS (see the module docstring)
     until_s: float | None = None
     seed: int | None = None
@@ -242,6 +251,13 @@ def vehicle_link_params(real_time_factor: float) -> list[str]:
     ]
 
 
+def default_real_time_factor(clock: str) -> float:
+    """The real-time factor of a run on ``clock`` that names none (:data:`DEFAULT_REAL_TIME_FACTOR`)."""
+    if clock not in DEFAULT_REAL_TIME_FACTOR:
+        raise InputError("command line", "--clock", f"{clock!r} is not one of {', '.join(CLOCKS)}")
+    return DEFAULT_REAL_TIME_FACTOR[clock]
+
+
 def agent_settings_for(
     scenario: Scenario, real_time_factor: float, *, lockstep: bool = False
 ) -> CommonAgentSettings:
@@ -249,13 +265,18 @@ def agent_settings_for(
 
     The planner's latency is half a replan period of mission time, and it may compute for
     60 % of that (in wall seconds, the rest is margin for the collection tick). On the
-    lock-step clock a tick waits for a planner that overran (see the module docstring). The
-    holding circles are sized for a loiter radius the vehicles can hold in the scenario's wind,
-    and the vehicles are given that radius (``AMPE_LOIT_RAD``, in :func:`fly`).
+    lock-step clock a tick waits for a planner that overran (see the module docstring), so its
+    budget is that of a run at no more than :data:`PLANNER_BUDGET_MAX_RTF`: a faster clock
+    would cut the plans' quality, not their timing (at 20x with half the budget, 0.15 s, the
+    wind mission's plans left UAV 1 12-28 s behind eight times and it took 278 s; with 0.3 s,
+    241 s and none).
+    The holding circles are sized for a loiter radius the vehicles can hold in the scenario's
+    wind, and the vehicles are given that radius (``AMPE_LOIT_RAD``, in :func:`fly`).
     """
     period_s = 1.0
     latency_mission_s = 0.5 * scenario.planner.replan_period_s
-    budget_wall_s = min(scenario.planner.milp_time_limit_s, 0.6 * latency_mission_s / real_time_factor)
+    budget_rtf = min(real_time_factor, PLANNER_BUDGET_MAX_RTF) if lockstep else real_time_factor
+    budget_wall_s = min(scenario.planner.milp_time_limit_s, 0.6 * latency_mission_s / budget_rtf)
     return CommonAgentSettings(
         period_s=period_s,
         planner_budget_wall_s=budget_wall_s,

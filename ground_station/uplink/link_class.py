@@ -18,7 +18,12 @@ import) and what follows from them:
   (:attr:`LinkClass.stream_intervals_s`; the vehicle keeps one schedule per link): a position
   every 2 s, mode and mission progress every 5 s, batteries every 10 s, the rest off. That is
   about a third of the downlink, leaving the rest for plan acknowledgements and the
-  companion's reports.
+  companion's reports. On a radio-class link the ground station asks for what it uses at the
+  rates a ground station over a telemetry radio asks for: the position at the vehicle's 4 Hz
+  (the planner's fixes), attitude at 2 Hz and the flight display at 1 Hz (the operator's
+  view and the tlog), the local position off (the global one carries it); about half the
+  vehicle's default stream, which each frame through the link emulator and the ground
+  station's MAVLink parser costs CPU for in a simulated run.
 
 Times and rates here are in mission seconds (what the link is in the scenario);
 :func:`compact_settings` puts them on the protocol clock of a run faster than real time.
@@ -62,8 +67,9 @@ class LinkClass:
 
     ``rate_bps`` and ``frame_overhead_bytes`` give a frame's air time; ``min_one_way_s`` is
     the shortest one-way delay (propagation, no jitter). ``high_latency`` selects the compact
-    plan uplink and the thinned telemetry of ``stream_intervals_s`` (message id -> interval,
-    :data:`STREAM_OFF_S` = off; empty: the vehicle's defaults). ``uplink_lead_s`` is how far
+    plan uplink; ``stream_intervals_s`` are the telemetry rates the ground station sets on the
+    link (message id -> interval, :data:`STREAM_OFF_S` = off; a message not in it, or an empty
+    mapping, keeps the vehicle's default). ``uplink_lead_s`` is how far
     ahead a mission must start to be on the vehicle before the UAV gets there: the uplink drops
     the waypoints due sooner (a compact plan reaches an Iridium companion 5-20 s after it is sent).
     """
@@ -79,6 +85,16 @@ class LinkClass:
     def air_time_s(self, frame_bytes: int) -> float:
         """Serialisation time of one frame of ``frame_bytes``."""
         return (frame_bytes + self.frame_overhead_bytes) * 8.0 / self.rate_bps
+
+
+_RADIO_STREAMS_S: Mapping[int, float] = MappingProxyType(
+    {
+        mavlink.MAVLINK_MSG_ID_ATTITUDE: 0.5,
+        mavlink.MAVLINK_MSG_ID_VFR_HUD: 1.0,
+        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: STREAM_OFF_S,
+    }
+)
+"""Changes to the vehicle's default streams on a radio-class link (the rest keep their rates)."""
 
 
 LINK_CLASSES: Mapping[str, LinkClass] = MappingProxyType(
@@ -98,6 +114,7 @@ LINK_CLASSES: Mapping[str, LinkClass] = MappingProxyType(
             rate_bps=64_000.0,
             frame_overhead_bytes=12,
             min_one_way_s=0.02,
+            stream_intervals_s=_RADIO_STREAMS_S,
         ),
         "wifi": LinkClass(
             profile="wifi",

@@ -32,12 +32,24 @@ def _tlog_types(path: Path) -> dict[str, int]:
     return counts
 
 
+def _boot_times_s(path: Path, types: tuple[str, ...]) -> dict[str, list[float]]:
+    """Per message type of ``types``, the vehicle's ``time_boot_ms`` (s) of each logged one."""
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(path))
+    times: dict[str, list[float]] = {t: [] for t in types}
+    while (msg := log.recv_match(type=list(types))) is not None:
+        times[msg.get_type()].append(msg.time_boot_ms / 1000.0)
+    return times
+
+
 @pytest.mark.sitl
 @pytest.mark.timeout(200)
 def test_fly_thesis_static_to_completion(tmp_path: Path) -> None:
-    """Scenario thesis_static.toml at 10x real time on the lock-step clock (about 30 s wall here):
+    """Scenario thesis_static.toml on the lock-step clock at its default pace (about 25 s wall here):
     the mission completes (every node collected, every UAV at the end of its last mission),
-    the tlogs hold both directions with position messages, the summary is consistent with the
+    the tlogs hold both directions with position messages at the rates the ground station set on
+    its radio link, the summary is consistent with the
     plan files, and the plots and .plan / .waypoints exports are written. On the lock-step clock
     every plan is collected exactly its latency after it started (the clock waits for a planner
     that overruns), and the companions end cleanly on the clock's stop."""
@@ -75,6 +87,14 @@ def test_fly_thesis_static_to_completion(tmp_path: Path) -> None:
         assert sorted(uav["nodes_collected"]) == sorted(n for n, u in collected.items() if u == uav_id)
         counts = _tlog_types(out / "tlogs" / f"{uav_id}.tlog")
         assert counts.get("GLOBAL_POSITION_INT", 0) > 100
+        # The rates the ground station sets on its radio-class link with its first frames: the
+        # position at 4 Hz, attitude at 2 Hz (the vehicle's default is 10 Hz), the local position off.
+        streams = _boot_times_s(out / "tlogs" / f"{uav_id}.tlog",
+                                ("GLOBAL_POSITION_INT", "ATTITUDE", "LOCAL_POSITION_NED"))
+        late = {kind: np.array([t for t in ts if t > 10.0]) for kind, ts in streams.items()}
+        assert np.median(np.diff(late["GLOBAL_POSITION_INT"])) == pytest.approx(0.25, abs=0.02)
+        assert np.median(np.diff(late["ATTITUDE"])) == pytest.approx(0.5, abs=0.02)
+        assert late["LOCAL_POSITION_NED"].size == 0
         assert counts.get("MISSION_ITEM_INT", 0) >= uav["last_mission_items"]  # the uploads, logged as sent
         items = read_qgc_plan(out / "missions" / f"{uav_id}.plan")
         # WPL marks home as the current item; otherwise the two files hold the same mission

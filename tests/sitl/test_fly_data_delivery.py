@@ -1,8 +1,9 @@
 """``ampe fly`` with the companions: every node's data reaches the base station's ledger.
 
 Scenario ``scenarios/thesis_static.toml`` (two X-8s, four static 10 Mbit nodes, base at the
-origin) at the default 10x real time, for at most the scenario's 450 s of mission time (the
-mission takes about 200 s of it): 25-50 s wall on a loaded two-core host; the test allows 240 s.
+origin) at the default pace of the lock-step clock, for at most the scenario's 450 s of mission
+time (the mission takes about 200 s of it): 20-50 s wall on a loaded two-core host; the test
+allows 240 s.
 Real pieces throughout: ``ampe-sim`` (the vehicles and the world's node radio stations), one
 ``ampe-link`` per UAV, one ``ampe-companion`` per UAV (NMPC in GUIDED, data reactor on the
 simulated radio) and the ground station's agent with its base radio and ledger.

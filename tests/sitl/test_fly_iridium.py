@@ -1,7 +1,7 @@
 """``ampe fly`` over Iridium SBD: the whole thesis mission with plans sent by the compact path.
 
 Scenario ``scenarios/thesis_iridium.toml`` (thesis_static with both UAVs on the ``iridium_sbd``
-link: 2.4 kbit/s, 1.5-6 s one way, 270/340-byte messages) at 10x real time. Real pieces
+link: 2.4 kbit/s, 1.5-6 s one way, 270/340-byte messages) on the lock-step clock. Real pieces
 throughout: ``ampe-sim``, one ``ampe-link`` per UAV, one ``ampe-companion`` per UAV, the ground
 station's agent. What is asserted comes from the run folder: the summary's uploads, the link
 emulators' statistics and the ground station's telemetry logs (both directions on the wire).
