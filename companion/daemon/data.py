@@ -28,7 +28,8 @@ Custody: a message is deleted from the buffer only when the next holder has ackn
 it; until then it is offered again every ``offer_retry_s`` while the receiver is in range.
 Hand-overs go to the base when in range, else to another UAV in range that is closer to
 the base by more than ``relay_gain_m``. Every custody event is reported to the ground
-station as an ``AMPE_CUSTODY_REPORT``.
+station as an ``AMPE_CUSTODY_REPORT``, and the ``COLLECTED`` report of each message held is
+repeated every ``report_repeat_s``.
 """
 
 from __future__ import annotations
@@ -111,6 +112,11 @@ class DataSettings:
     offer_retry_s: float = 1.0
     beacon_period_s: float = 2.0
     relay_gain_m: float = 100.0
+    report_repeat_s: float = 10.0
+    """How often the ``COLLECTED`` report of each message held is sent again: reports to the
+    ground station are not acknowledged and the long-range link loses frames, and a ground
+    station that missed one plans the node again (a UAV that passed 58 m from its node, outside
+    the ground station's 50 m capture guess, was sent back to it for 190 s)."""
     served_radius_m: float = 50.0
     """A plan's waypoint this close (horizontally) to a node with no data left for this UAV is
     taken to be that node's (the planners put it at the node's predicted position, within
@@ -158,6 +164,7 @@ class DataReactor(Reactor):
         self._next_offer_s: dict[str, float] = {}
         self._offered_to: dict[str, str] = {}  # message -> the station it was last offered to
         self._next_beacon_s = -math.inf
+        self._next_repeat_s = -math.inf
         self._refused_reported: set[str] = set()
         self._taken_earlier: set[str] = set()  # nodes whose message another UAV took
         self._changed = True
@@ -257,6 +264,11 @@ class DataReactor(Reactor):
             if t_s >= self._next_beacon_s:
                 self._next_beacon_s = t_s + self.settings.beacon_period_s
                 self._transmit(None, b"", t_s)
+        if t_s >= self._next_repeat_s:
+            self._next_repeat_s = t_s + self.settings.report_repeat_s
+            for m in self.custody.held:
+                self._report(self._ground_report(m.message_id, m.node_index, self.settings.system_id,
+                                                 CustodyEvent.COLLECTED, m.bits, m.received_s))
         if self._changed:
             self._changed = False
             self.post_observation(observation(
@@ -406,9 +418,13 @@ class DataReactor(Reactor):
         ``holder_system_id`` names another (a node's TAKEN_EARLIER answer)."""
         self.stats.reports.append((name, event))
         holder = self.settings.system_id if holder_system_id is None else holder_system_id
-        self._report(custody_report_message(self._dialect, message_id=name, node_index=int(node_index),
-                                            holder_system_id=holder, event=event,
-                                            bits=float(bits), time_s=max(0.0, t_s)))
+        self._report(self._ground_report(name, node_index, holder, event, bits, t_s))
+
+    def _ground_report(self, name: str, node_index: int, holder_system_id: int, event: CustodyEvent,
+                       bits: float, t_s: float) -> Any:
+        return custody_report_message(self._dialect, message_id=name, node_index=int(node_index),
+                                      holder_system_id=holder_system_id, event=event, bits=float(bits),
+                                      time_s=max(0.0, t_s))
 
     def close(self) -> None:
         for sub in self._subs:

@@ -555,6 +555,28 @@ def test_custody_a_full_buffer_refuses_new_data_and_keeps_the_old(tmp_path: Path
         assert [m.message_id for m in data2.custody.held] == ["msg-n1"]
 
 
+def test_a_held_message_is_reported_collected_again_until_it_is_handed_on(tmp_path: Path) -> None:
+    """The ground station does not acknowledge custody reports: n1's COLLECTED (at 0.2 s) goes
+    again every 10 s, the same report, while the UAV holds the message, and no more once the base
+    has acknowledged it."""
+    bus = InMemoryBus()
+    Station(bus, "n1", (1000.0, 0.0, -100.0))
+    Station(bus, "base", (0.0, 0.0, -100.0))
+    reports: list[Any] = []
+    agent, mover, data = data_agent(bus, tmp_path, 100.0e6, reports)
+
+    def collected() -> list[tuple[int, int]]:
+        return [(r.message_id, r.time_ms) for r in reports if r.event == CustodyEvent.COLLECTED]
+
+    with agent:
+        mover.pos_ned_m = (950.0, 0.0, -100.0)  # within R_con of n1 only
+        run_ticks(agent, 215)  # to 21.4 s
+        assert collected() == [(data_message_id("msg-n1"), 200)] * 3  # at 0.2 s, 10 s and 20 s
+        mover.pos_ned_m = (100.0, 0.0, -100.0)  # near the base, which acknowledges
+        run_ticks(agent, 200)
+    assert data.custody.held == () and len(collected()) == 3
+
+
 def test_a_node_another_uav_emptied_is_reported_to_the_ground_once_and_polled_no_more(tmp_path: Path) -> None:
     """n1 answers polls with TAKEN_EARLIER (system id 7 took its message at 42 s): the ground
     station gets one report naming holder 7 and that time, the buffer stays empty, and n1 is not
