@@ -68,6 +68,7 @@ class HoldingRule:
     north_m: tuple[float, float]  # the area box the holding points must stay in
     east_m: tuple[float, float]
     at_base_m: float  # a plan's last waypoint this close to the base ends at the base
+    cruise_m_s: float  # the leg to the holding point of a UAV already at the base (no leg left)
     margin_m: float = 10.0  # for the vehicles' tracking error
 
     @classmethod
@@ -80,6 +81,7 @@ class HoldingRule:
             north_m=sc.area.north_m,
             east_m=sc.area.east_m,
             at_base_m=math.sqrt(3.0) * sc.planner.d_wp_m,  # the corner of the base's visit box
+            cruise_m_s=sc.planner.v_max_m_s,
         )
 
     def points(self, plan: Plan) -> dict[str, Vec3]:
@@ -139,18 +141,15 @@ class HoldingRule:
 
     def extend(self, waypoints: Sequence[TimedWaypoint], plan: Plan, uav_id: str) -> list[TimedWaypoint]:
         """``waypoints`` of ``uav_id`` in ``plan``, ending at the base, followed by the leg to its
-        holding point, flown at the last leg's speed; the stay at the base goes (the UAV waits
-        at its holding point instead). Unchanged when there is no holding point for it or the
+        holding point, flown at the last leg's speed (``cruise_m_s`` for a UAV planned at the
+        base already: it has no leg left, and without its holding point it would circle the
+        base, where the others come home); the stay at the base goes (the UAV waits at its
+        holding point instead). Unchanged when there is no holding point for it or the
         waypoints do not end at the base."""
         out = list(waypoints)
         point_ned_m = self.points(plan).get(uav_id)
-        speed_m_s = next((w.speed_m_s for w in reversed(out) if w.speed_m_s), None)
-        if (
-            point_ned_m is None
-            or speed_m_s is None
-            or not out
-            or math.dist(out[-1].pos_ned_m, self.base_ned_m) > self.at_base_m
-        ):
+        speed_m_s = next((w.speed_m_s for w in reversed(out) if w.speed_m_s), self.cruise_m_s)
+        if point_ned_m is None or not out or math.dist(out[-1].pos_ned_m, self.base_ned_m) > self.at_base_m:
             return out
         last = replace(out[-1], hold_s=0.0)
         leg_s = math.dist(last.pos_ned_m, point_ned_m) / speed_m_s

@@ -24,7 +24,7 @@ from protocol.scenario import load_scenario
 
 SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "thesis_static.toml"
 RULE = HoldingRule(base_ned_m=(0.0, 0.0, -100.0), loiter_radius_m=80.0, box_diagonal_m=math.hypot(50.0, 50.0),
-                   north_m=(-3000.0, 3000.0), east_m=(-3000.0, 3000.0), at_base_m=17.3)
+                   north_m=(-3000.0, 3000.0), east_m=(-3000.0, 3000.0), at_base_m=17.3, cruise_m_s=19.0)
 CLEAR_M = RULE.loiter_radius_m + RULE.box_diagonal_m + RULE.margin_m  # centre to any other track
 
 
@@ -69,7 +69,7 @@ def test_two_uavs_hold_on_their_own_sides_when_they_come_home_from_opposite_ones
 def test_one_uav_or_a_ring_outside_the_area_gets_no_holding_point() -> None:
     assert RULE.points_for({"uav1": 0.3}) == {}
     tight = HoldingRule(base_ned_m=(0.0, 0.0, -100.0), loiter_radius_m=80.0, box_diagonal_m=70.7,
-                        north_m=(-3000.0, 3000.0), east_m=(-100.0, 3000.0), at_base_m=17.3)
+                        north_m=(-3000.0, 3000.0), east_m=(-100.0, 3000.0), at_base_m=17.3, cruise_m_s=19.0)
     # both home from the north: one holds east, one west, 161 m out, west of the area's -100 m
     assert tight.points_for({"uav1": 0.0, "uav2": 0.0}) == {}
 
@@ -95,6 +95,22 @@ def test_the_thesis_missions_end_with_the_leg_from_the_base_to_the_holding_point
     # Waypoints that do not end at the base (a plan cut short) are left as they are.
     away = [TimedWaypoint(pos_ned_m=(500.0, 0.0, -100.0), arrival_s=30.0, speed_m_s=18.0)]
     assert rule.extend(away, plan, "uav1") == away
+
+
+def test_a_uav_planned_at_the_base_already_goes_on_to_its_holding_point() -> None:
+    """A plan made when uav2 is home already has it stay at the base: one waypoint, no leg, so no
+    leg speed. It still goes on to its holding point, at the planner's top speed: circling the
+    base, it would sit in the way of uav1 coming home (thesis 8.3, where uav2 is home 100 s
+    before uav1)."""
+    sc = load_scenario(SCENARIO)
+    plan: Plan = FastPlanner().plan(problem_from_scenario(sc), time_limit_s=0.5)
+    rule = HoldingRule.of(sc, loiter_radius_m=80.0)
+    at_base = [TimedWaypoint(pos_ned_m=(5.0, -2.0, -100.0), arrival_s=143.0, hold_s=85.0)]
+    base_wp, hold_wp = rule.extend(at_base, plan, "uav2")
+    assert base_wp == TimedWaypoint(pos_ned_m=(5.0, -2.0, -100.0), arrival_s=143.0, hold_s=0.0)
+    assert hold_wp.pos_ned_m == rule.points(plan)["uav2"] and hold_wp.speed_m_s == sc.planner.v_max_m_s
+    leg_s = math.dist(base_wp.pos_ned_m, hold_wp.pos_ned_m) / sc.planner.v_max_m_s
+    assert hold_wp.arrival_s == pytest.approx(143.0 + leg_s)
 
 
 def test_in_wind_the_holding_circle_is_one_the_autopilot_can_hold() -> None:
