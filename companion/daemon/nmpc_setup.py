@@ -10,10 +10,12 @@ engineer would reject (:func:`poor_thesis_settings`): a 4 s horizon instead of t
 penalties on roll and yaw rate (it turns slowly and wide, and corrects the cross-track error
 it is left with slowly), and a heavy throttle penalty (it barely speeds up to win back the
 time lost in a turn). Height and vertical speed keep their weights, so altitude is held.
-Measured in ``thesis_poor_mpc`` (SITL X-8): the UAV overshoots its turns by up to 350 m
-(median tracking error 22-25 m in four runs, against 0.3-0.5 m for the nominal UAV), is
-12-21 s behind its plan after its first node and again before its last (eight runs), and is
-home 45-50 s after its first plan's time; airspeed sags to 12 m/s in the overshoots. The
+Measured in the SITL X-8, in the static thesis mission's layout: the UAV overshoots its
+turns by up to 350 m (median tracking error 22-25 m in four runs, against 0.3-0.5 m for the
+nominal UAV), is 12-21 s behind its plan after its first node and again before its last
+(eight runs), and, keeping its nodes, is home 45-50 s after its first plan's time; airspeed
+sags to 12 m/s in the overshoots (``thesis_poor_mpc``, laid out so that its node is handed
+over, 16-17 s behind after its first node in three runs). The
 horizon is the knob: with these weights and a horizon of 5 s or more the UAV keeps within
 the 12 s BEHIND threshold; with 2-3 s it overshoots the base by about 200 m on its way to
 its holding point, where it can meet the other UAV. Penalising turning more (a yaw rate

@@ -269,6 +269,17 @@ class FleetView:
 
     # --- plan checks --------------------------------------------------------------------------
 
+    def lags_s(self, plan: Plan, in_force: Mapping[str, bool]) -> dict[str, float]:
+        """Per UAV flying ``plan`` (``in_force``) and not done with it at its latest fix, how many
+        seconds behind it the UAV is there (< 0: ahead; :func:`behind_plan_s`)."""
+        out = {}
+        for up in plan.uavs:
+            u = self.uavs.get(up.uav_id)
+            state = None if u is None else u.state
+            if in_force.get(up.uav_id, False) and state is not None and up.path and state.t_s <= up.finish_s:
+                out[up.uav_id] = behind_plan_s(up, state.t_s, state.pos_ned_m)
+        return out
+
     def events(
         self,
         plan: Plan,

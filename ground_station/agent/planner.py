@@ -20,6 +20,13 @@ the current plan now can by ``improvement_s`` when each UAV keeps its nodes, and
 plan does not hand its nodes back and forth); after a UAV fell behind, a plan that keeps every
 UAV's route is adopted as it is, retimed from where the UAVs are.
 
+A UAV that keeps falling behind its plans flies slower than the planners' model of it (thesis
+8.3: a poorly tuned controller overshoots its turns). Its pace, measured from how its lag grows
+while it flies its plans (:class:`~ground_station.agent.pace.PaceTracker`), judges the rest of
+every plan (:func:`~ground_station.planning.handoff.paced_finish_s`), and each of its nodes is
+offered to the other UAVs (:func:`~ground_station.planning.handoff.paced_handoff`): the late
+UAV's node goes to another UAV when that finishes the mission sooner at the paces flown.
+
 Plans are timed on the vehicles' clock (:meth:`FleetView.vehicle_time_s`), the one the
 companions fly by, and start ``start_lead_s`` after the latest fixes, when they are about on
 the vehicles (:func:`fleet_at_start`).
@@ -37,9 +44,11 @@ from typing import Any, Protocol
 import numpy as np
 
 from ground_station.agent.fleet_view import EventKind, FleetView, PlanEvent, ReplanThresholds, planned_at
+from ground_station.agent.pace import PaceTracker
 from ground_station.planning.combined import CombinedPlanner
 from ground_station.planning.fast import FastPlanner
 from ground_station.planning.feasibility import InfeasibleMission
+from ground_station.planning.handoff import paced_finish_s, paced_handoff
 from ground_station.planning.milp import MilpPlanner, NoPlanFound
 from ground_station.planning.problem import NodeSpec, PlanningProblem, problem_from_scenario, with_fleet_state
 from protocol.errors import InputError
@@ -101,7 +110,9 @@ class PlannerSettings:
     ``reassign_gain_s`` are the gains a plan must bring to replace the current one
     (:func:`worth_adopting`); a mission that does not fit the scenario's horizon is planned
     again on one up to ``max_horizon_factor`` times as long (receding horizon: what is left
-    after a UAV is retired may take longer than the horizon sized for the whole fleet).
+    after a UAV is retired may take longer than the horizon sized for the whole fleet);
+    ``pace_window_s`` is how long a UAV flies its later plans before it has a pace
+    (:class:`~ground_station.agent.pace.PaceTracker`).
     """
 
     method: str
@@ -114,6 +125,7 @@ class PlannerSettings:
     reassign_gain_s: float = 20.0
     min_event_gap_s: float = 5.0
     max_horizon_factor: float = 2.0
+    pace_window_s: float = 30.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -134,6 +146,7 @@ class ReplanRecord:
     error: str = ""
     retired: tuple[str, ...] = ()
     abandoned: tuple[str, ...] = ()
+    pace: dict[str, float] = field(default_factory=dict)  # uav -> its pace (> 1: slower than planned)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -145,6 +158,8 @@ class _Snapshot:
     event: bool
     delay_s: float
     behind: bool = False  # a UAV was behind its plan
+    pace: Mapping[str, float] = field(default_factory=dict)  # uav -> its pace (> 1: slower than planned)
+    routes: Mapping[str, tuple[str, ...]] = field(default_factory=dict)  # the current plan's, what is left
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -187,6 +202,7 @@ class PlannerReactor(Reactor):
         self._last_adopt_s = -math.inf
         self._collections: list[PlanEvent] = []  # nodes collected since the last deliberation started
         self._stale: list[PlanEvent] = []  # why the current plan no longer holds, as of this tick
+        self._pace = PaceTracker(window_s=settings.pace_window_s)
 
     # --- observations -------------------------------------------------------------------------
 
@@ -285,13 +301,17 @@ class PlannerReactor(Reactor):
             self.fleet.fleet_state(t_s, station_t_s=started_s), self.current, self._flying_current()
         )
         problem = with_fleet_state(self._problem0, state)
+        done = set(self.fleet.collected_by)
+        routes = {} if self.current is None else {
+            u.uav_id: tuple(v for v in u.visits if v not in done) for u in self.current.uavs
+        }
         if isinstance(self._planner, CombinedPlanner) and self.current is not None:
             # The adopted plan's node order as the fast stage's rejectable goals (thesis 10.6): it
             # is kept unless it has become infeasible, so plans do not swap nodes back and forth.
-            done = set(self.fleet.collected_by)
-            self._planner.goals = {
-                u.uav_id: tuple(v for v in u.visits if v not in done) for u in self.current.uavs
-            }
+            self._planner.goals = dict(routes)
+        if self.current is not None:
+            lags_s = self.fleet.lags_s(self.current, self._flying_current())
+            self._pace.observe(self.fleet.vehicle_time_s(), self.current.plan_id, lags_s)
         delay_s = max((e.delay_s for e in events), default=0.0)
         return _Snapshot(
             problem=problem,
@@ -301,6 +321,8 @@ class PlannerReactor(Reactor):
             event=event,
             delay_s=delay_s,
             behind=any(e.kind is EventKind.BEHIND for e in events),
+            pace=self._pace.pace(),
+            routes=routes,
         )
 
     def deliberate(self, tick: int, snapshot: Any) -> _Outcome:
@@ -365,6 +387,10 @@ class PlannerReactor(Reactor):
                     wall_s=time.perf_counter() - t0,
                     error=f"{type(exc).__name__}: {exc}",
                 )
+            if snapshot.pace:
+                plan, moved = paced_handoff(problem, plan, snapshot.pace, routes=snapshot.routes)
+                if moved:
+                    notes.append(moved)
             return _Outcome(
                 snapshot=snapshot,
                 plan=plan,
@@ -421,6 +447,7 @@ class PlannerReactor(Reactor):
                 error=outcome.error,
                 retired=outcome.retired,
                 abandoned=outcome.abandoned,
+                pace=dict(snap.pace),
             )
         )
 
@@ -440,6 +467,8 @@ class PlannerReactor(Reactor):
             improvement_s=self._settings.improvement_s,
             reassign_gain_s=self._settings.reassign_gain_s,
             retime=snap.behind,
+            pace=snap.pace,
+            from_s=snap.plan_t0_s,
         )
 
 
@@ -452,6 +481,8 @@ def worth_adopting(
     improvement_s: float,
     reassign_gain_s: float,
     retime: bool = False,
+    pace: Mapping[str, float] | None = None,
+    from_s: float = 0.0,
 ) -> bool:
     """Whether ``new`` should replace ``current``.
 
@@ -462,9 +493,12 @@ def worth_adopting(
     nodes back and forth. With ``retime`` (a UAV fell behind) a plan that keeps every UAV's
     route is taken as it is: the companions fly the plan's times, and a UAV left behind them
     cuts corners to catch up, out of radio range of the node at the corner. Any other plan (a
-    new order) must finish ``improvement_s`` earlier.
+    new order) must finish ``improvement_s`` earlier. With ``pace`` (per UAV, > 1: it flies
+    slower than planned) both plans are judged at the UAVs' paces from ``from_s``
+    (:func:`~ground_station.planning.handoff.paced_finish_s`).
     """
-    gain_s = _finish_s(current) + delay_s - _finish_s(new)
+    pace = pace or {}
+    gain_s = paced_finish_s(current, pace, from_s) + delay_s - paced_finish_s(new, pace, from_s)
     if _routes(new, collected, ordered=False) != _routes(current, collected, ordered=False):
         return gain_s > reassign_gain_s
     if retime and _routes(new, collected, ordered=True) == _routes(current, collected, ordered=True):
@@ -509,11 +543,6 @@ def fleet_at_start(state: FleetState, current: Plan | None, in_force: Mapping[st
         p = (float(pos[0]), float(pos[1]), float(pos[2]))
         uavs.append(dataclasses.replace(u, t_s=state.t_s, pos_ned_m=p))
     return dataclasses.replace(state, uavs=tuple(uavs))
-
-
-def _finish_s(plan: Plan) -> float:
-    """Mission time at which the plan's last UAV is done."""
-    return max((u.finish_s for u in plan.uavs), default=plan.created_s)
 
 
 def _f(value: object) -> float:

@@ -2,7 +2,7 @@
 only show in a figure.
 
 Every run is ``ampe fly`` with all its processes (``ampe-sim``, one ``ampe-link`` and one
-``ampe-companion`` per UAV, the ground station) at 10x real time, 25-45 s of wall time each.
+``ampe-companion`` per UAV, the ground station) on the lock-step clock, 25-45 s of wall time each.
 Every run must end with the mission complete, every node's data in the base's ledger (by
 message id: collected = delivered + still held), no UAV below its battery reserve and no two
 airborne UAVs ever inside each other's anti-collision box (the run summary's ``safety``
@@ -47,13 +47,13 @@ def test_static_mission_with_each_planner(method: str, tmp_path: Path) -> None:
     assert_thesis_run_ok(summary)
 
 
-def test_a_poorly_tuned_uav_overshoots_falls_behind_and_is_replanned(tmp_path: Path) -> None:
+def test_a_poorly_tuned_uav_falls_behind_and_the_replan_hands_its_node_to_the_other(tmp_path: Path) -> None:
     """Thesis 8.3: UAV 2 flies the thesis NMPC tuned to perform poorly. As in the thesis' figure
-    8.13 it overshoots its turns, by hundreds of metres, and falls behind its plan; the ground
-    station sees it behind and replans from where it is, a plan that finishes later to
-    accommodate the delay (figure 8.14). The thesis' replan also handed UAV 2's upper node to
-    UAV 1; here no hand-off pays (see ``scenarios/thesis_poor_mpc.toml``). The mission must
-    complete with the thesis criteria, and UAV 2's NMPC, however poor, stays healthy."""
+    8.13 the first plan sends UAV 1 to n3 and n1, UAV 2 to n4 and n2, and UAV 2 overshoots its
+    turns, by hundreds of metres, and falls behind its plan. The ground station sees it behind,
+    measures its pace, and, as in figure 8.14, the replan sets UAV 1 to handle both upper nodes
+    while UAV 2 returns to base. The mission must complete with the thesis criteria, and UAV 2's
+    NMPC, however poor, stays healthy."""
     out = tmp_path / "run"
     summary = fly_summary(SCENARIOS / "thesis_poor_mpc.toml", out, timeout_s=180)
     assert_thesis_run_ok(summary)
@@ -62,10 +62,13 @@ def test_a_poorly_tuned_uav_overshoots_falls_behind_and_is_replanned(tmp_path: P
     spread = {u: (float(np.median(e)), float(np.max(e))) for u, e in error_m.items()}
     assert spread["uav2"][1] > 150.0 and spread["uav2"][0] > 10.0 * max(spread["uav1"][0], 0.5), spread
     adopted = [r for r in summary["replans"] if r["adopted"]]
-    first_finish_s = adopted[0]["started_s"] + adopted[0]["makespan_s"]
-    behind = [r for r in adopted if re.search(r"\buav2 is \d+ s behind its plan", r["reason"])]
-    why = [(r["started_s"], r["reason"], r["makespan_s"]) for r in adopted]
-    assert behind and behind[0]["started_s"] + behind[0]["makespan_s"] > first_finish_s, why
+    why = [(r["started_s"], r["reason"], r["visits"], r["pace"]) for r in adopted]
+    assert adopted[0]["visits"] == {"uav1": ["n3", "n1"], "uav2": ["n4", "n2"]}, why
+    handoff = [r for r in adopted if re.search(r"\buav2 is \d+ s behind its plan", r["reason"])
+               and "n2" in r["visits"]["uav1"]]
+    assert handoff and handoff[0]["visits"]["uav2"] == [] and handoff[0]["pace"]["uav2"] > 1.1, why
+    assert {n: node["collected_by"] for n, node in summary["nodes"].items()} == {
+        "n1": "uav1", "n2": "uav1", "n3": "uav1", "n4": "uav2"}
     assert summary["companions"]["uav2"]["status"]["nmpc_healthy"]
 
 
