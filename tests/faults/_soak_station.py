@@ -9,8 +9,8 @@ so hours of mission time pass as fast as the simulator and the planner allow. It
 clock stops, then writes what it did (ticks, replans, uploads) to ``--out`` as JSON.
 
 ``--inject-leak`` is a fault for the soak's own check (:mod:`tests.faults.test_soak` shows it is
-caught): the station keeps every telemetry message it takes from its links in a list that is
-never emptied, as a forgotten log or cache would.
+caught): the station keeps every telemetry message it takes from its links, with its fields as a
+dict and as a line of text, in a list that is never emptied, as a forgotten debug log would.
 """
 
 from __future__ import annotations
@@ -43,12 +43,13 @@ def _vehicle(text: str) -> tuple[str, int, int]:
 
 
 def _keep_every_message(link: UavLink, kept: list[Any]) -> None:
-    """The injected leak: ``link``'s telemetry, as the agent drains it, also appended to ``kept``."""
+    """The injected leak: ``link``'s telemetry, as the agent drains it, also appended to ``kept``
+    with each message's fields and its text."""
     drain = link.drain_telemetry
 
     def drain_and_keep() -> list[Any]:
         messages = drain()
-        kept.extend(messages)
+        kept.extend((msg, msg.to_dict(), str(msg)) for msg in messages)
         return messages
 
     link.drain_telemetry = drain_and_keep  # type: ignore[method-assign]

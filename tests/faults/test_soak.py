@@ -7,7 +7,8 @@ what the station keeps by design: its flown-track history at 320 B a point and 1
 per replan; 2.8 MB for the short run, about 28 MB for the two-hour one, where the station grew
 17.4 MB), and open file descriptors and sockets never exceed their count at the end of the
 warm-up. The check is shown to catch a leak: the same short soak with the station keeping
-every telemetry message it receives (about 60 a mission second, some 330 B each) fails it.
+every telemetry message it receives with its fields and its text (about 30 a mission second at
+the rates it sets on a radio-class link, some 800 B each: 4.7 MB after the warm-up) fails it.
 The short runs (5 min of mission time, about 20 s wall each) are in the default suite; the
 two-hour run needs ``--run-slow`` (about 11 min wall here). ``benchmarks/soak.py`` runs the same
 soak and prints the samples' table.
