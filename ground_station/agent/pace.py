@@ -10,8 +10,10 @@ What counts is how much the lag grew between the first and the last time it was 
 plan, not the lag itself: a plan that reaches the vehicle late (seconds over an Iridium link)
 leaves the UAV behind it from the start however well it flies, and the UAV's first plan is
 taken up from a holding circle, a one-off, so it is not counted at all. Lags are signed, so a
-UAV that wins time back on a plan earns it back. A pace below ``min_pace`` is none: the
-nominal UAVs of the thesis missions measure 1.00-1.04 (corners cut, a gust).
+UAV that wins time back on a plan earns it back. A pace below ``min_pace`` is none: a nominal
+UAV loses a little to corners and gusts. In the seven thesis missions of the mission benchmark
+only the poorly tuned UAV reached it (1.3-1.55) and, over Iridium, a nominal one once (1.17, no
+node moved for it).
 """
 
 from __future__ import annotations
