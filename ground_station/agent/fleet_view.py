@@ -294,6 +294,7 @@ class FleetView:
         node); a UAV's position and battery are compared with the plan at the time of its own
         fix; a UAV is lost as of station time ``station_t_s`` (default ``t_s``)."""
         out: list[PlanEvent] = []
+        lags_s = self.lags_s(plan, in_force)
         lost = self.lost_uavs(t_s if station_t_s is None else station_t_s)
         for up in plan.uavs:
             u = self.uavs.get(up.uav_id)
@@ -332,7 +333,7 @@ class FleetView:
             if fix_t_s > up.finish_s:
                 continue
             _, _, predicted_j = planned_at(up, fix_t_s)
-            lag_s = behind_plan_s(up, fix_t_s, u.state.pos_ned_m)
+            lag_s = lags_s[up.uav_id]
             if lag_s > thresholds.behind_s:
                 text = f"{up.uav_id} is {lag_s:.0f} s behind its plan"
                 out.append(PlanEvent(kind=EventKind.BEHIND, text=text, delay_s=lag_s))

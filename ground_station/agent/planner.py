@@ -301,10 +301,7 @@ class PlannerReactor(Reactor):
             self.fleet.fleet_state(t_s, station_t_s=started_s), self.current, self._flying_current()
         )
         problem = with_fleet_state(self._problem0, state)
-        done = set(self.fleet.collected_by)
-        routes = {} if self.current is None else {
-            u.uav_id: tuple(v for v in u.visits if v not in done) for u in self.current.uavs
-        }
+        routes = {} if self.current is None else nodes_left(self.current, frozenset(self.fleet.collected_by))
         if isinstance(self._planner, CombinedPlanner) and self.current is not None:
             # The adopted plan's node order as the fast stage's rejectable goals (thesis 10.6): it
             # is kept unless it has become infeasible, so plans do not swap nodes back and forth.
@@ -519,9 +516,14 @@ def costliest_node(problem: PlanningProblem, uav_id: str) -> str:
     return max(problem.nodes, key=way_m).node_id
 
 
+def nodes_left(plan: Plan, collected: frozenset[str]) -> dict[str, tuple[str, ...]]:
+    """Per UAV the nodes the plan has it visit that are not collected yet, in order."""
+    return {u.uav_id: tuple(v for v in u.visits if v not in collected) for u in plan.uavs}
+
+
 def _routes(plan: Plan, collected: frozenset[str], *, ordered: bool) -> dict[str, object]:
-    """Per UAV the nodes the plan has it visit that are not collected yet, in order or as a set."""
-    left = {u.uav_id: tuple(v for v in u.visits if v not in collected) for u in plan.uavs}
+    """:func:`nodes_left`, in order or as a set."""
+    left = nodes_left(plan, collected)
     return {uav_id: nodes if ordered else frozenset(nodes) for uav_id, nodes in left.items()}
 
 

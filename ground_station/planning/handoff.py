@@ -51,8 +51,9 @@ def paced_handoff(
     node_ids = set(problem.node_ids)
     planned = {up.uav_id: tuple(v for v in up.visits if v in node_ids) for up in plan.uavs}
     bases = [planned]
-    if routes:
-        bases.append({u: tuple(v for v in r if v in node_ids) for u, r in routes.items() if u in planned})
+    current = {u: tuple(v for v in r if v in node_ids) for u, r in (routes or {}).items() if u in planned}
+    if current and current != planned:  # the same routes would ground the same candidates again
+        bases.append(current)
     best, best_s, moved = plan, paced_finish_s(plan, pace, problem.t0_s), ""
     for base in bases:
         for slow in (u for u, factor in pace.items() if factor > 1.0 and u in base):

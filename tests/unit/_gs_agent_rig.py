@@ -9,7 +9,7 @@ plan feeder, uplink reactor, recorder) on a manual clock.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -28,7 +28,7 @@ from ground_station.agent.telemetry import TelemetryReactor, UavTelemetry, state
 from ground_station.agent.uplink import UplinkReactor
 from protocol.clock import ManualClock
 from protocol.mavlink import MavEndpoint, open_udp_endpoint
-from protocol.plan import Plan, plan_to_json
+from protocol.plan import Plan, UavPlan, plan_to_json
 from protocol.scenario import Scenario
 from protocol.trex import Agent, Interval, Reactor, Token
 from sim_bridge.vehicle import Vehicle
@@ -159,3 +159,22 @@ def uplink_agent(
         "gs", clock, period_s=1.0, reactors=[telemetry, feeder, uplink, recorder], deliberation_wait_s=None
     )
     return agent, feeder, uplink, recorder
+
+
+def bare_plan(finish_s: Mapping[str, float], visits: Mapping[str, tuple[str, ...]] | None = None) -> Plan:
+    """A plan of only each UAV's finish time and visits (no path): what the adoption rules read."""
+    uavs = tuple(
+        UavPlan(
+            uav_id=uav_id,
+            tokens=(),
+            path=(),
+            visits=(visits or {}).get(uav_id, ()),
+            finish_s=t_s,
+            battery_propulsion_j=(),
+            battery_transceiver_j=(),
+            buffer_bits=(),
+        )
+        for uav_id, t_s in finish_s.items()
+    )
+    makespan_s = max(finish_s.values())
+    return Plan(plan_id=0, method="fast", created_s=0.0, uavs=uavs, custody=(), makespan_s=makespan_s)

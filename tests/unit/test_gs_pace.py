@@ -16,29 +16,11 @@ from ground_station.planning.handoff import paced_finish_s, paced_handoff
 from ground_station.planning.problem import PlanningProblem, problem_from_scenario
 from ground_station.planning.schedule import schedule_to_plan
 from ground_station.planning.validate import validate_plan
-from protocol.plan import Plan, UavPlan
+from protocol.plan import Plan
 from protocol.scenario import load_scenario
-from tests.unit._gs_agent_rig import REPO
+from tests.unit._gs_agent_rig import REPO, bare_plan
 
 POOR_MPC = REPO / "scenarios" / "thesis_poor_mpc.toml"
-
-
-def _plan(finish_s: Mapping[str, float], visits: Mapping[str, tuple[str, ...]] | None = None) -> Plan:
-    uavs = tuple(
-        UavPlan(
-            uav_id=uav_id,
-            tokens=(),
-            path=(),
-            visits=(visits or {}).get(uav_id, ()),
-            finish_s=t_s,
-            battery_propulsion_j=(),
-            battery_transceiver_j=(),
-            buffer_bits=(),
-        )
-        for uav_id, t_s in finish_s.items()
-    )
-    makespan_s = max(finish_s.values())
-    return Plan(plan_id=0, method="fast", created_s=0.0, uavs=uavs, custody=(), makespan_s=makespan_s)
 
 
 def test_the_pace_is_how_the_lag_grows_on_the_plans_after_the_first() -> None:
@@ -79,7 +61,7 @@ def test_a_uav_that_wins_back_its_lag_or_loses_little_has_no_pace() -> None:
 def test_a_plan_is_judged_at_each_uavs_pace() -> None:
     """From 100 s, uav2 at 1.5x its plan's time finishes at 220 s instead of 180 s, after uav1's
     200 s; a UAV done before 100 s, or at pace 1, keeps its planned finish."""
-    plan = _plan({"uav1": 200.0, "uav2": 180.0})
+    plan = bare_plan({"uav1": 200.0, "uav2": 180.0})
     assert paced_finish_s(plan, {}, 100.0) == 200.0
     assert paced_finish_s(plan, {"uav2": 1.5}, 100.0) == 220.0
     assert paced_finish_s(plan, {"uav2": 1.5}, 190.0) == 200.0
@@ -91,8 +73,8 @@ def test_a_hand_over_is_judged_at_the_late_uavs_pace() -> None:
     at 219 s with uav2 12 s behind; with uav2 flying the rest at 1.25x its plan's time (the
     current plan then done at 100 + 1.25 x 119 + 12 = 260.75 s, the new one, uav1's, at 220 s)
     it is adopted. The pace weighs on both plans: with uav1 slow instead, it is not."""
-    current = _plan({"uav1": 200.0, "uav2": 219.0}, {"uav1": ("n1", "n3"), "uav2": ("n4", "n2")})
-    new = _plan({"uav1": 220.0, "uav2": 150.0}, {"uav1": ("n1", "n3", "n2"), "uav2": ("n4",)})
+    current = bare_plan({"uav1": 200.0, "uav2": 219.0}, {"uav1": ("n1", "n3"), "uav2": ("n4", "n2")})
+    new = bare_plan({"uav1": 220.0, "uav2": 150.0}, {"uav1": ("n1", "n3", "n2"), "uav2": ("n4",)})
 
     def adopt(pace: Mapping[str, float]) -> bool:
         return worth_adopting(current, new, delay_s=12.0, collected=frozenset(), improvement_s=5.0,

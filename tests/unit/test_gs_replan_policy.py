@@ -21,12 +21,13 @@ from protocol.fleet import UavState
 from protocol.frames import to_alt_mm, to_lat_e7, to_lon_e7
 from protocol.mavlink import MavEndpoint
 from protocol.mavlink.messages import CustodyEvent, custody_report_message
-from protocol.plan import Plan, UavPlan
+from protocol.plan import Plan
 from protocol.scenario import Scenario, load_scenario
 from protocol.trex import Agent
 from tests.unit._gs_agent_rig import (
     SCENARIO,
     Recorder,
+    bare_plan,
     link_to_vehicle,
     plan_token,
     uplink_agent,
@@ -286,30 +287,13 @@ def test_a_node_passed_without_collecting_it_makes_the_plan_stale(scenario: Scen
     assert missed(late) == []
 
 
-def _two_uav_plan(visits: Mapping[str, tuple[str, ...]], finish_s: float) -> Plan:
-    uavs = tuple(
-        UavPlan(
-            uav_id=uav_id,
-            tokens=(),
-            path=(),
-            visits=nodes,
-            finish_s=finish_s,
-            battery_propulsion_j=(),
-            battery_transceiver_j=(),
-            buffer_bits=(),
-        )
-        for uav_id, nodes in visits.items()
-    )
-    return Plan(plan_id=0, method="fast", created_s=0.0, uavs=uavs, custody=(), makespan_s=finish_s)
-
-
 def test_a_node_changes_uav_only_for_a_real_gain() -> None:
     """uav2 is 12 s behind a plan that finishes at 219 s. A replan that hands n4 to uav1 and finishes
     at 220 s (11 s earlier than the current plan now can) is not adopted; the same hand-over at
     205 s (26 s earlier) is; a new order of each UAV's own nodes needs only 5 s; nodes already
     collected do not count as reassigned. After a BEHIND event (``retime``) the same routes
     retimed are adopted whatever their finish; a new order or a hand-over are not, for less."""
-    current = _two_uav_plan({"uav1": ("n1", "n3"), "uav2": ("n4", "n2")}, 219.0)
+    current = bare_plan(dict.fromkeys(("uav1", "uav2"), 219.0), {"uav1": ("n1", "n3"), "uav2": ("n4", "n2")})
 
     def adopt(
         visits: Mapping[str, tuple[str, ...]],
@@ -318,7 +302,7 @@ def test_a_node_changes_uav_only_for_a_real_gain() -> None:
         collected: frozenset[str] = frozenset(),
         retime: bool = False,
     ) -> bool:
-        new = _two_uav_plan(visits, finish_s)
+        new = bare_plan(dict.fromkeys(visits, finish_s), visits)
         return worth_adopting(
             current,
             new,
